@@ -8,7 +8,7 @@ import torch
 
 from sempose.data.bop import BopDataset
 from sempose.data.dataset import BopTrainDataset, ResumableSampler, collate
-from sempose.errors import DatasetError
+from sempose.errors import ConfigError, DatasetError
 from sempose.train.config import AugmentConfig
 
 
@@ -175,3 +175,38 @@ def test_rust_assigner_with_and_without_preprocess_cache(tmp_path) -> None:
     # the cached path also follows a resize (maps warped with the image)
     small = BopTrainDataset([(split, 1.0)], [1, 2, 3], input_size=(80, 60), visibility_cache="default")
     assert (small[0]["targets"]["labels"] >= 0).any()
+
+
+def test_symmetry_targets_from_models_info(tiny_bop) -> None:
+    """sym_R per GT = the models_info symmetries (coarse continuous step), identity-padded."""
+    from scipy.spatial.transform import Rotation
+
+    from sempose.train.run import LOSS_SYM_STEP, loss_symmetries
+
+    dataset = BopDataset(tiny_bop.root)
+    syms = loss_symmetries(dataset, [1, 2, 3])
+    n_cont = int(np.ceil(np.pi / LOSS_SYM_STEP))
+    assert syms[1].shape == (2, 3, 3)  # identity + the discrete 180° about z
+    assert syms[2].shape == (n_cont, 3, 3)  # continuous about z
+    assert syms[3].shape == (1, 3, 3)
+    # independent reference: rotations about z by multiples of 2π/n
+    angles = Rotation.from_matrix(syms[2]).as_rotvec()
+    np.testing.assert_allclose(angles[:, :2], 0, atol=1e-9)
+    steps = np.sort(np.mod(angles[:, 2], 2 * np.pi))
+    np.testing.assert_allclose(steps, 2 * np.pi * np.arange(n_cont) / n_cont, atol=1e-9)
+    np.testing.assert_allclose(syms[1][1], np.diag([-1.0, -1.0, 1.0]), atol=1e-9)
+    split = dataset.split("test")
+    rec = Recorder()
+    ds = BopTrainDataset([(split, 1.0)], [1, 2, 3], input_size=(32, 24), assign_fn=rec, symmetries=syms)
+    s = ds[0]
+    sym_R = s["targets"]["sym_R"].numpy()
+    assert sym_R.shape[1:] == (n_cont, 3, 3) and len(sym_R) == len(rec.calls[-1]["labels"])
+    objects = [1, 2, 3]
+    for i, label in enumerate(rec.calls[-1]["labels"]):
+        want = syms[objects[label]]
+        np.testing.assert_allclose(sym_R[i, : len(want)], want, atol=1e-6)
+        np.testing.assert_allclose(
+            sym_R[i, len(want) :], np.broadcast_to(np.eye(3), (n_cont - len(want), 3, 3))
+        )
+    with pytest.raises(ConfigError, match="obj_id 9"):
+        loss_symmetries(dataset, [1, 9])

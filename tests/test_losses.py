@@ -11,7 +11,7 @@ from sempose import InvalidInputError
 from sempose import geometry as g
 from sempose.model.coder import PoseCoder
 from sempose.model.config import LossConfig
-from sempose.model.losses import SEMPoseLoss, geodesic_loss, quaternion_loss
+from sempose.model.losses import SEMPoseLoss, chordal_loss, geodesic_loss, quaternion_loss
 
 K = np.array([[500.0, 0, 160.0], [0, 500.0, 120.0], [0, 0, 1]])
 P, C = 6, 3
@@ -123,6 +123,38 @@ def test_geodesic_and_quaternion_loss_known_angles():
         torch.stack([torch.cos(theta / 2), 0 * theta, 0 * theta, -torch.sin(theta / 2)], 1) * 3.0
     )  # unnormalised, sign-flipped axis
     torch.testing.assert_close(quaternion_loss(q, R_gt), theta)
+
+
+def test_chordal_loss_is_two_sin_half_angle_with_a_gradient_at_180_degrees():
+    theta = torch.tensor([1e-3, 0.1, 1.0, 2.5, np.pi], dtype=torch.float64)
+    axes = Rotation.random(5, random_state=3).as_rotvec()
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    R_gt = torch.tensor(Rotation.random(5, random_state=4).as_matrix())
+    R_pred = R_gt @ torch.tensor(Rotation.from_rotvec(axes * theta.numpy()[:, None]).as_matrix())
+    want = np.sqrt(0.5 * ((R_pred - R_gt).numpy() ** 2).sum(axis=(1, 2)))  # numpy Frobenius
+    got = chordal_loss(R_pred, R_gt)
+    np.testing.assert_allclose(got.numpy(), want, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(got.numpy(), 2 * np.sin(theta.numpy() / 2), rtol=1e-5, atol=1e-6)
+    # 180°: the geodesic angle's gradient direction degenerates there, the chordal one does not
+    x = R_pred.clone().requires_grad_(True)
+    chordal_loss(x, R_gt).sum().backward()
+    assert x.grad is not None and torch.isfinite(x.grad).all() and float(x.grad[-1].norm()) > 0.1
+    # symmetric: the minimum over R_gt·S_k
+    S = torch.tensor(np.stack([np.eye(3), Rotation.from_rotvec([0, 0, np.pi]).as_matrix()]))
+    sym = S.expand(5, 2, 3, 3)
+    got_sym = chordal_loss(R_gt @ S[1], R_gt, sym)
+    assert float(got_sym.max()) < 1e-5
+
+
+def test_chordal_rotation_loss_option_in_the_total_loss():
+    outputs, target, ref = _case(5)
+    losses = SEMPoseLoss(LossConfig(rotation_loss="chordal"), PoseCoder(), C)(
+        outputs, [target], torch.tensor(K)
+    )
+    pos = ref["labels"] >= 0
+    d = ref["R_pr"][pos] - ref["R_gt"][pos]
+    want = np.sqrt(0.5 * (d**2).sum(axis=(1, 2))).mean()
+    np.testing.assert_allclose(float(losses["loss_rot"]), want, rtol=1e-4)
 
 
 def test_symmetric_rotation_loss_takes_the_closest_symmetry():

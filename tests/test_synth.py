@@ -227,3 +227,66 @@ def test_cli_synth_writes_a_dataset_and_rejects_bad_arguments(tmp_path, capsys):
     assert cli_main(["synth", "--out", str(tmp_path / "e"), "--objects", "9"]) == 2
     assert "objects" in capsys.readouterr().err
     assert cli_main(["synth", "--out", str(tmp_path / "f"), "--backgrounds", str(tmp_path / "none")]) == 2
+
+
+def test_tabletop_rotations_rest_on_a_plane_seen_from_the_elevation_range():
+    """Every tabletop rotation maps one of the object's resting 'up' directions onto the
+    table normal seen by a camera at an elevation inside the configured range."""
+    from sempose.synth.scenes import stable_poses, tabletop_rotations
+
+    crate, mug = OBJECTS[1], OBJECTS[6]
+    poses = [stable_poses(crate.mesh), stable_poses(mug.mesh)]
+    for sp in poses:
+        assert sp.rotations.shape[1:] == (3, 3) and abs(sp.probabilities.sum() - 1) < 1e-9
+        np.testing.assert_allclose(
+            sp.rotations @ sp.rotations.transpose(0, 2, 1),
+            np.eye(3)[None].repeat(len(sp.rotations), 0),
+            atol=1e-9,
+        )
+    # a box rests on one of its faces: each rest pose's up direction is a ± box axis
+    ups = poses[0].rotations.transpose(0, 2, 1) @ np.array([0.0, 0.0, 1.0])
+    assert np.allclose(np.abs(ups).max(axis=1), 1.0, atol=1e-6)
+    cfg = SceneConfig(rotations="tabletop", elevation_deg=(40.0, 60.0), roll_deg=0.0, tilt_deg=0.0)
+    rng = np.random.default_rng(5)
+    yaws = []
+    for _ in range(40):
+        R = tabletop_rotations(rng, poses, cfg)
+        assert R.shape == (2, 3, 3)
+        np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-9)
+        # the table normal in the camera frame is the same for both objects (one camera per image)
+        normals = []
+        for k, sp in enumerate(poses):
+            up_model = sp.rotations.transpose(0, 2, 1) @ np.array([0.0, 0.0, 1.0])  # (M, 3)
+            cand = R[k] @ up_model.T  # candidate normals in the camera frame
+            normals.append(cand.T)
+        # some rest pose of each object agrees on one normal n = (0, -cos e, -sin e), e in range
+        # (the opposite normal can agree too: both objects have an upside-down rest pose)
+        d = np.linalg.norm(normals[0][:, None] - normals[1][None], axis=2)
+        common = normals[0][np.nonzero(d < 1e-6)[0]]
+        ok = (np.abs(common[:, 0]) < 1e-9) & (common[:, 1] < 0) & (common[:, 2] < 0)
+        assert ok.any()
+        elev = np.degrees(np.arctan2(-common[ok, 2], -common[ok, 1]))
+        assert ((elev >= 40.0 - 1e-6) & (elev <= 60.0 + 1e-6)).any()
+        yaws.append(Rotation.from_matrix(R[0]).as_rotvec())
+    # the yaw is not constant
+    assert np.ptp(np.array(yaws), axis=0).max() > 1.0
+
+
+def test_tabletop_dataset_and_object_subset(tmp_path):
+    cfg = SynthConfig(
+        train_images=2,
+        test_images=1,
+        seed=3,
+        object_ids=(2, 7),
+        camera=CameraSpec(width=160, height=120, fx=266.7, fy=266.9, cx=78.2, cy=60.3),
+        scene=SceneConfig(min_objects=2, max_objects=3, min_depth=400, max_depth=700, rotations="tabletop"),
+    )
+    generate(tmp_path, cfg, progress=False)
+    ds = BopDataset(tmp_path)
+    assert sorted(ds.models_info) == [2, 7]
+    ids = {g["obj_id"] for im in (0, 1) for g in ds.split("train_pbr").gts(0, im)}
+    assert ids <= {2, 7} and ids
+    with pytest.raises(Exception, match="object_ids"):
+        SynthConfig(object_ids=(2, 2)).check()
+    with pytest.raises(Exception, match="rotations"):
+        SceneConfig(rotations="upside-down").check()

@@ -102,6 +102,21 @@ TRAIN_CONFIG: dict[str, Any] = {
 }
 
 
+#: The demo's object set (``sempose synth`` ids): the two symmetric ones (1 can, 2 crate; ADD-S)
+#: and the three whose shape is not symmetric (6 bracket, 7 mug, 8 hammer). The cone, pill and
+#: ring are solids of revolution whose rotation shows only in their colour pattern: a network
+#: trained from scratch needs far more than the demo's minutes to read it (the full set stays
+#: available: ``--objects 1-8``).
+DEMO_OBJECTS = (1, 2, 6, 7, 8)
+
+
+def object_ids(objects: int | Sequence[int]) -> list[int]:
+    """``N`` → ids ``1..N``; a sequence → its ids, sorted."""
+    if isinstance(objects, int):
+        return list(range(1, objects + 1))
+    return sorted(int(o) for o in objects)
+
+
 #: Share of the training budget the planned steps fill (the rest absorbs timing noise; the
 #: trainer's time limit is the whole budget).
 PLAN_FILL = 0.97
@@ -113,7 +128,8 @@ class DemoConfig:
 
     ``minutes``: wall-clock budget of the whole chain (data generation included on a first run).
     ``data_root``: dataset folder (default ``<out>/data``). ``train_images`` / ``test_images``,
-    ``seed``, ``objects`` (1–8), ``objects_per_image`` (min, max), ``depth_mm`` (range of the
+    ``seed``, ``objects`` (obj_ids of the set, or ``N`` for ids 1..N; default
+    :data:`DEMO_OBJECTS`), ``objects_per_image`` (min, max), ``depth_mm`` (range of the
     object distances): the synthetic dataset.
     ``workers``: processes/threads for generation and preprocessing (default: all cores).
     ``val_points``: validations during training (learning-curve points). ``probe_steps``: steps
@@ -128,9 +144,10 @@ class DemoConfig:
     train_images: int = 800
     test_images: int = 100
     seed: int = 0
-    objects: int = 5
+    objects: int | Sequence[int] = DEMO_OBJECTS
     objects_per_image: tuple[int, int] = (3, 6)
     depth_mm: tuple[float, float] = (500.0, 1200.0)
+    rotations: str = "tabletop"
     workers: int | None = None
     val_points: int = 6
     probe_steps: int = 12
@@ -204,9 +221,10 @@ def synth_settings(cfg: DemoConfig) -> dict[str, Any]:
         "train_images": cfg.train_images,
         "test_images": cfg.test_images,
         "seed": cfg.seed,
-        "objects": cfg.objects,
+        "objects": object_ids(cfg.objects),
         "objects_per_image": list(cfg.objects_per_image),
         "depth_mm": list(cfg.depth_mm),
+        "rotations": cfg.rotations,
         "width": DEMO_WIDTH,
         "height": DEMO_HEIGHT,
         "K": list(DEMO_K),
@@ -241,11 +259,15 @@ def make_data(cfg: DemoConfig, root: Path, workers: int) -> dict[str, Any]:
         train_images=cfg.train_images,
         test_images=cfg.test_images,
         seed=cfg.seed,
-        num_objects=cfg.objects,
+        object_ids=tuple(object_ids(cfg.objects)),
         workers=workers,
         camera=CameraSpec(DEMO_WIDTH, DEMO_HEIGHT, *DEMO_K),
         scene=SceneConfig(
-            min_objects=lo, max_objects=hi, min_depth=cfg.depth_mm[0], max_depth=cfg.depth_mm[1]
+            min_objects=lo,
+            max_objects=hi,
+            min_depth=cfg.depth_mm[0],
+            max_depth=cfg.depth_mm[1],
+            rotations=cfg.rotations,
         ),
     )
     _log(f"data: generating {cfg.train_images} training + {cfg.test_images} test images into {root}")
@@ -264,7 +286,7 @@ def train_config_dict(cfg: DemoConfig, root: Path) -> dict[str, Any]:
 
     d = copy.deepcopy(TRAIN_CONFIG)
     d["data"]["root"] = str(root)
-    d["model_overrides"]["objects"] = list(range(1, cfg.objects + 1))
+    d["model_overrides"]["objects"] = object_ids(cfg.objects)
     apply_overrides(d, cfg.overrides)
     return config_to_dict(config_from_dict(d))
 
@@ -563,7 +585,8 @@ def run_demo(cfg: DemoConfig | None = None) -> DemoResult:
         "command": "sempose demo " + f"--minutes {cfg.minutes:g} --out {out}",
         "budget": f"{cfg.minutes:g} min",
         "dataset": f"{root} ({cfg.train_images} train_pbr + {cfg.test_images} test images, "
-        f"{cfg.objects} objects, {cfg.objects_per_image[0]}-{cfg.objects_per_image[1]} per image, "
+        f"objects {','.join(map(str, object_ids(cfg.objects)))}, "
+        f"{cfg.objects_per_image[0]}-{cfg.objects_per_image[1]} per image, {cfg.rotations} poses, "
         f"{DEMO_WIDTH}x{DEMO_HEIGHT}, seed {cfg.seed})",
         "model": f"{tinfo['base']['model']} (input {tinfo['base']['model_overrides'].get('input_size')})",
         "training": f"{tinfo.get('step', '?')} steps of batch {tinfo['base']['schedule']['batch_size']} "

@@ -30,8 +30,22 @@ def _range(text: str) -> tuple[int, int]:
     return parts[0], parts[1]
 
 
+def _objects(text: str) -> tuple[int, ...]:
+    """``1,2,6`` / ``1-8`` / a mix: obj_ids of the synthetic set."""
+    ids: list[int] = []
+    try:
+        for part in text.split(","):
+            lo, _, hi = part.partition("-")
+            ids.extend(range(int(lo), int(hi or lo) + 1))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected ids like 1,2,6-8, got {text!r}") from None
+    if not ids or len(set(ids)) != len(ids) or not all(1 <= i <= 8 for i in ids):
+        raise argparse.ArgumentTypeError(f"expected distinct ids in 1..8, got {text!r}")
+    return tuple(ids)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from sempose.demo import DemoConfig
+    from sempose.demo import DEMO_OBJECTS, DemoConfig
 
     d = DemoConfig()
     parser.add_argument("--minutes", type=float, default=d.minutes, help="time budget of the whole run (15)")
@@ -41,8 +55,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--test-images", type=int, default=d.test_images, help=f"({d.test_images})")
     parser.add_argument("--seed", type=int, default=d.seed, help="dataset seed (0)")
     parser.add_argument(
-        "--objects", type=int, default=d.objects, help=f"objects of the set, 1-8 ({d.objects})"
-    )
+        "--objects", type=_objects, default=d.objects, metavar="IDS",
+        help=f"obj_ids of the synthetic set, e.g. 1,2,6-8 ({','.join(map(str, DEMO_OBJECTS))})",
+    )  # fmt: skip
     parser.add_argument(
         "--objects-per-image", type=_range, default=d.objects_per_image, metavar="MIN-MAX",
         help=f"objects per image ({d.objects_per_image[0]}-{d.objects_per_image[1]})",

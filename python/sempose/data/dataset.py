@@ -71,6 +71,9 @@ class BopTrainDataset(Dataset):
             (resized, scale/shifted, background-replaced) image; ``"default"`` or a folder reads
             the ``sempose preprocess`` cache (maps of the original image, warped like the image;
             computed on the fly for images missing from the cache).
+        symmetries: obj_id → symmetry rotations ``(S, 3, 3)`` (identity first), for the
+            symmetry-aware rotation loss: the targets then hold ``sym_R (G, S_max, 3, 3)``,
+            padded by repeating the identity (objects missing from the mapping: the identity).
     """
 
     def __init__(
@@ -84,6 +87,7 @@ class BopTrainDataset(Dataset):
         assign_fn: AssignFn | None = None,
         assign_kwargs: Mapping[str, Any] | None = None,
         visibility_cache: str | None = None,
+        symmetries: Mapping[int, np.ndarray] | None = None,
     ) -> None:
         if not sources:
             raise InvalidInputError("sources: at least one split is needed")
@@ -102,6 +106,11 @@ class BopTrainDataset(Dataset):
         self._assign_is_default = False
         self.assign_kwargs = dict(assign_kwargs or {})
         self.visibility_cache = visibility_cache
+        self.symmetries = None
+        if symmetries is not None:
+            self.symmetries = {
+                int(o): np.asarray(r, np.float32).reshape(-1, 3, 3) for o, r in symmetries.items()
+            }
         self.keys: list[tuple[int, int, int]] = []
         self.offsets = [0]
         for si, split in enumerate(self.splits):
@@ -205,6 +214,8 @@ class BopTrainDataset(Dataset):
         R = np.ascontiguousarray(np.array([g["R"] for g in keep], np.float64).reshape(-1, 3, 3))
         t = np.ascontiguousarray(np.array([g["t"] for g in keep], np.float64).reshape(-1, 3))
         targets = self.assign(image, boxes, labels, R, t, K, masks, seed)
+        if self.symmetries is not None:
+            targets = {**targets, "sym_R": self.symmetry_rotations([int(g["obj_id"]) for g in keep])}
         if rng is not None and self.color is not None:
             image = aug.color_augment(image, rng, self.color)
         return {
@@ -251,6 +262,18 @@ class BopTrainDataset(Dataset):
             image=np.ascontiguousarray(image),
             **kwargs,
         )
+
+    def symmetry_rotations(self, obj_ids: Sequence[int]) -> np.ndarray:
+        """``(G, S_max, 3, 3)`` float32 symmetry rotations of the GTs ``obj_ids`` (padded with
+        the identity, which comes first in every list)."""
+        assert self.symmetries is not None
+        eye = np.eye(3, dtype=np.float32)[None]
+        per = [self.symmetries.get(o, eye) for o in obj_ids]
+        s_max = max([len(r) for r in per], default=1)
+        out = np.broadcast_to(eye, (len(per), s_max, 3, 3)).copy()
+        for i, r in enumerate(per):
+            out[i, : len(r)] = r
+        return out
 
     def __getitem__(self, key: int | tuple[int, int]) -> dict[str, Any]:
         if isinstance(key, tuple | list):

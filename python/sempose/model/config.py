@@ -110,7 +110,11 @@ class LossConfig:
     ``trans_xy``) + |t_z−gt| (weight ``trans_z``); ``joint`` (C2) = ‖t−gt‖₂ (weight
     ``trans_xy``). The default weight 10 makes 1 cm of translation error cost as much as 0.1 rad
     (5.7°) of rotation error. ``symmetric_rotation``: take the minimum geodesic loss over the
-    GT's symmetry rotations (needs ``sym_R`` in the targets); off by default as in the paper."""
+    GT's symmetry rotations (needs ``sym_R`` in the targets); off by default as in the paper.
+    ``rotation_loss`` (6D only): ``geodesic`` (the paper) or ``chordal`` = ‖R̂ − R‖_F / √2, which
+    equals the angle to first order but has a well-defined, non-vanishing gradient for every
+    error up to 180°, where the geodesic angle's gradient direction degenerates; from-scratch
+    training from a random start learns rotation much faster with it (see :mod:`sempose.model.losses`)."""
 
     cls: float = 1.0
     box: float = 1.0
@@ -121,6 +125,7 @@ class LossConfig:
     focal_gamma: float = 2.0
     translation: str = "split"
     symmetric_rotation: bool = False
+    rotation_loss: str = "geodesic"
 
 
 @dataclass
@@ -196,6 +201,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "coder.rotation": ("6d", "quat"),
     "coder.translation": ("offset_depth", "direct"),
     "loss.translation": ("split", "joint"),
+    "loss.rotation_loss": ("geodesic", "chordal"),
     "assigner": ("visible_mbd", "visible_mask", "center"),
 }
 

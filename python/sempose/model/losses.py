@@ -19,7 +19,8 @@ Terms and units (weights in :class:`~sempose.model.config.LossConfig`):
 
 - ``loss_cls``: sigmoid focal loss (α 0.25, γ 2), summed, ÷ number of positives;
 - ``loss_box``: GIoU loss over positives (mean);
-- ``loss_rot``: geodesic angle in radians (6D) or ``2·acos(|<q_gt, q̂>|)`` (C0) (mean);
+- ``loss_rot``: geodesic angle in radians (6D) or ``2·acos(|<q_gt, q̂>|)`` (C0) (mean); with
+  ``rotation_loss: chordal`` (6D), ``‖R̂ − R‖_F/√2`` instead (:func:`chordal_loss`);
 - ``loss_trans_xy`` + ``loss_trans_z``: ``‖(t_x,t_y)−gt‖₂`` and ``|t_z−gt|`` in **metres** (mean),
   with t decoded from the predicted code (C1: predicted directly); C2 (``joint``):
   ``loss_trans = ‖t−gt‖₂``. The default weights 10 put 1 cm on a par with 0.1 rad.
@@ -92,6 +93,18 @@ def geodesic_loss(R_pred: Tensor, R_gt: Tensor, sym: Tensor | None = None) -> Te
         return gt.geodesic_distance(R_gt, R_pred)
     cands = R_gt[:, None] @ sym
     return gt.geodesic_distance(cands, R_pred[:, None]).amin(dim=1)
+
+
+def chordal_loss(R_pred: Tensor, R_gt: Tensor, sym: Tensor | None = None, eps: float = 1e-12) -> Tensor:
+    """Per-sample ``‖R̂ − R_gt‖_F / √2`` (= 2 sin(θ/2), ≈ θ rad for small angles θ). Its gradient
+    ``(R̂ − R_gt)/‖·‖`` is well defined for every error, including near 180° where the geodesic
+    angle's is not, so a from-scratch regressor leaves the random-rotation plateau quickly.
+    With ``sym (N, S, 3, 3)``: min over ``R_gt·S_k``."""
+    if sym is None:
+        d = (R_pred - R_gt).square().sum(dim=(-2, -1))
+    else:
+        d = (R_pred[:, None] - R_gt[:, None] @ sym).square().sum(dim=(-2, -1)).amin(dim=1)
+    return torch.sqrt(0.5 * d + eps)
 
 
 def quaternion_loss(q_pred: Tensor, R_gt: Tensor, sym: Tensor | None = None, eps: float = 1e-6) -> Tensor:
@@ -196,7 +209,8 @@ class SEMPoseLoss:
         sym = self._symmetries(targets, tg["gt_index"], pos)
         rot = outputs["rotation"][pos]
         if self.coder.rotation == "6d":
-            loss_rot = geodesic_loss(self.coder.decode_rotation(rot), R_gt, sym)
+            rot_fn = chordal_loss if self.cfg.rotation_loss == "chordal" else geodesic_loss
+            loss_rot = rot_fn(self.coder.decode_rotation(rot), R_gt, sym)
         else:
             loss_rot = quaternion_loss(rot, R_gt, sym)
         losses["loss_rot"] = self.cfg.rot * loss_rot.mean()
@@ -216,4 +230,11 @@ class SEMPoseLoss:
         return losses
 
 
-__all__ = ["SEMPoseLoss", "check_anchors", "geodesic_loss", "quaternion_loss", "stack_targets"]
+__all__ = [
+    "SEMPoseLoss",
+    "check_anchors",
+    "chordal_loss",
+    "geodesic_loss",
+    "quaternion_loss",
+    "stack_targets",
+]

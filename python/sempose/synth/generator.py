@@ -31,7 +31,13 @@ import numpy as np
 
 from sempose.errors import InvalidInputError
 from sempose.synth.objects import NUM_OBJECTS, ObjectSpec, make_objects, models_info
-from sempose.synth.scenes import CameraSpec, SceneConfig, compose_image, list_backgrounds
+from sempose.synth.scenes import (
+    CameraSpec,
+    SceneConfig,
+    compose_image,
+    list_backgrounds,
+    stable_poses,
+)
 
 #: depth png value · DEPTH_SCALE = mm (0.1 mm steps, up to 6.5 m), as YCB-V.
 DEPTH_SCALE = 0.1
@@ -41,12 +47,14 @@ TARGET_MIN_VISIB = 0.1
 
 @dataclass(frozen=True)
 class SynthConfig:
-    """What to generate. Image counts per split; ``images_per_scene`` images per scene folder."""
+    """What to generate. Image counts per split; ``images_per_scene`` images per scene folder.
+    Objects: ids ``1..num_objects`` of the set, or exactly ``object_ids`` when given."""
 
     train_images: int = 200
     test_images: int = 50
     seed: int = 0
     num_objects: int = NUM_OBJECTS
+    object_ids: tuple[int, ...] | None = None
     target_faces: int = 5000
     images_per_scene: int = 500
     workers: int = 1
@@ -67,6 +75,19 @@ class SynthConfig:
             raise InvalidInputError(f"workers: must be >= 1, got {self.workers}")
         if not 1 <= self.num_objects <= NUM_OBJECTS:
             raise InvalidInputError(f"objects: must be in 1..{NUM_OBJECTS}, got {self.num_objects}")
+        if self.object_ids is not None:
+            ids = list(self.object_ids)
+            if not ids or len(set(ids)) != len(ids) or not all(1 <= int(i) <= NUM_OBJECTS for i in ids):
+                raise InvalidInputError(
+                    f"object_ids: need distinct ids in 1..{NUM_OBJECTS}, got {self.object_ids}"
+                )
+
+    @property
+    def ids(self) -> list[int]:
+        """The obj_ids placed in the images."""
+        if self.object_ids is not None:
+            return sorted(int(i) for i in self.object_ids)
+        return list(range(1, self.num_objects + 1))
         if (self.scene.max_depth + 300.0) / DEPTH_SCALE > 65535:
             raise InvalidInputError(
                 f"max_depth: {self.scene.max_depth} mm does not fit the 16-bit depth png "
@@ -102,6 +123,7 @@ def _init_worker(
     obj_ids: list[int],
     radii: list[float],
     single: bool,
+    poses: list[Any] | None = None,
 ) -> None:
     if single:
         # One rayon thread per worker process: the processes are the parallelism.
@@ -115,6 +137,7 @@ def _init_worker(
         renderer=Renderer.from_arrays(*zip(*meshes, strict=True)),
         obj_ids=np.asarray(obj_ids),
         radii=np.asarray(radii),
+        poses=poses,
         backgrounds=list_backgrounds(cfg.scene.backgrounds) if cfg.scene.backgrounds else None,
     )
 
@@ -131,6 +154,7 @@ def _make_image(task: tuple[int, str, int, int, int]) -> tuple[list[dict[str, An
         cfg.camera,
         cfg.scene,
         _STATE["backgrounds"],
+        poses=_STATE["poses"],
     )
     _STATE["writer"].write_image(
         split,
@@ -163,8 +187,8 @@ def _results(
     tasks: Sequence[tuple[int, str, int, int, int]], init_args: tuple[Any, ...], workers: int
 ) -> Iterator[tuple[list[dict[str, Any]], list[dict[str, Any]]]]:
     if workers == 1 or len(tasks) < 2:
-        root, cfg, meshes, obj_ids, radii, _ = init_args
-        _init_worker(root, cfg, meshes, obj_ids, radii, single=False)
+        root, cfg, meshes, obj_ids, radii, _, poses = init_args
+        _init_worker(root, cfg, meshes, obj_ids, radii, False, poses)
         yield from map(_make_image, tasks)
         return
     import multiprocessing as mp
@@ -190,7 +214,8 @@ def generate(
     t0 = time.perf_counter()
     root = Path(out)
     writer = BopWriter(root)
-    objects: list[ObjectSpec] = make_objects(cfg.num_objects, cfg.target_faces)
+    ids = cfg.ids
+    objects: list[ObjectSpec] = [o for o in make_objects(max(ids), cfg.target_faces) if o.obj_id in ids]
     writer.write_models({o.obj_id: o.mesh for o in objects}, {o.obj_id: models_info(o) for o in objects})
     cam = cfg.camera
     writer.write_camera(cam.K, cam.width, cam.height, depth_scale=DEPTH_SCALE)
@@ -200,7 +225,8 @@ def generate(
     meshes = [mesh_arrays(o.mesh) for o in objects]
     radii = [float(np.linalg.norm(np.asarray(o.mesh.vertices), axis=1).max()) for o in objects]
     obj_ids = [o.obj_id for o in objects]
-    init_args = (str(root), cfg, meshes, obj_ids, radii, True)
+    poses = [stable_poses(o.mesh) for o in objects] if cfg.scene.rotations == "tabletop" else None
+    init_args = (str(root), cfg, meshes, obj_ids, radii, True, poses)
     tasks = _tasks(cfg)
 
     images: dict[str, int] = {cfg.train_split: 0, cfg.test_split: 0}

@@ -4,10 +4,15 @@ the BOP ground truth of every object in it.
 Pose sampling (all in mm, camera frame): an image has ``min_objects..max_objects`` objects
 (without repetition while the object set lasts, then with). A cluster centre is drawn in the
 central part of the image; each object's projected centre is drawn around it (Gaussian,
-``spread`` × image width), its depth uniformly in ``[min_depth, max_depth]`` and its rotation
-uniformly on SO(3). Objects whose bounding spheres would interpenetrate are redrawn (up to 60
-times, then kept), so the arrangement is physically possible but crowded: objects overlap in the
-image and many are partly occluded. After rendering, the least visible object is removed while
+``spread`` × image width) and its depth uniformly in ``[min_depth, max_depth]``. Rotations
+(``SceneConfig.rotations``): ``"uniform"`` on SO(3), or ``"tabletop"``: every object rests in one
+of its stable poses on a horizontal support (trimesh's ``compute_stable_poses``, drawn with their
+probabilities), turned by a uniform yaw about the vertical, tilted by a few degrees, and seen by
+a camera looking down at an elevation drawn per image in ``elevation_deg`` (90° = top-down)
+with a small roll: the pose distribution of tabletop datasets such as YCB-V and LM-O. Objects
+whose bounding spheres would interpenetrate are redrawn (up to 60 times, then kept), so the
+arrangement is physically possible but crowded: objects overlap in the image and many are
+partly occluded. After rendering, the least visible object is removed while
 one has ``visib_fract < min_visib_fract`` (or no pixel in the image) and the image is rendered
 again; GTs between ``min_visib_fract`` and 0.1 stay and are recorded honestly (BOP's
 ``inst_count`` skips them).
@@ -39,6 +44,7 @@ from sempose.render import Renderer
 F64 = npt.NDArray[np.float64]
 U8 = npt.NDArray[np.uint8]
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+ROTATION_MODES = ("uniform", "tabletop")
 
 
 @dataclass(frozen=True)
@@ -85,6 +91,13 @@ class SceneConfig:
     blur_sigma: float = 1.2
     #: Folder of background images (random crops); procedural backgrounds when ``None``.
     backgrounds: str | None = None
+    #: Rotation distribution: ``"uniform"`` on SO(3) or ``"tabletop"`` (module docstring).
+    rotations: str = "uniform"
+    #: ``tabletop``: camera elevation range over the support plane (deg, 90 = top-down), camera
+    #: roll about its optical axis (± deg) and the objects' tilt out of their rest pose (± deg).
+    elevation_deg: tuple[float, float] = (30.0, 80.0)
+    roll_deg: float = 10.0
+    tilt_deg: float = 5.0
 
     def check(self) -> None:
         if not 1 <= self.min_objects <= self.max_objects:
@@ -97,6 +110,16 @@ class SceneConfig:
             )
         if not 0 <= self.min_visib_fract < 1:
             raise InvalidInputError(f"min_visib_fract: must be in [0, 1), got {self.min_visib_fract}")
+        if self.rotations not in ROTATION_MODES:
+            raise InvalidInputError(
+                f"rotations: expected one of {', '.join(ROTATION_MODES)}, got {self.rotations!r}"
+            )
+        lo, hi = self.elevation_deg
+        if not 0 < lo <= hi <= 90 or self.roll_deg < 0 or self.tilt_deg < 0:
+            raise InvalidInputError(
+                f"tabletop: need 0 < elevation min <= max <= 90 and roll, tilt >= 0, got "
+                f"elevation {self.elevation_deg}, roll {self.roll_deg}, tilt {self.tilt_deg}"
+            )
         if self.noise_sigma < 0 or not 0 <= self.blur_prob <= 1:
             raise InvalidInputError(
                 f"noise: need noise_sigma >= 0 and blur_prob in [0, 1], got "
@@ -186,20 +209,79 @@ def random_rotations(rng: np.random.Generator, n: int) -> F64:
     return np.ascontiguousarray(Rotation.from_quat(q).as_matrix())
 
 
+@dataclass(frozen=True)
+class StablePoses:
+    """Rest poses of one object on a horizontal plane: ``rotations (M, 3, 3)`` (model frame →
+    a frame whose z axis points up) and their ``probabilities (M,)`` (sum 1)."""
+
+    rotations: F64
+    probabilities: F64
+
+
+def stable_poses(mesh: Any) -> StablePoses:
+    """:func:`trimesh.poses.compute_stable_poses` of a mesh (deterministic: no sampling)."""
+    import trimesh
+
+    T, p = trimesh.poses.compute_stable_poses(mesh, n_samples=1)
+    p = np.asarray(p, dtype=np.float64)
+    if len(p) == 0 or not np.isfinite(p).all() or p.sum() <= 0:
+        return StablePoses(np.eye(3)[None], np.ones(1))
+    return StablePoses(np.ascontiguousarray(np.asarray(T)[:, :3, :3]), p / p.sum())
+
+
+def _axis_rotation(axis: int, angle: float) -> F64:
+    c, s = np.cos(angle), np.sin(angle)
+    i, j = [(1, 2), (2, 0), (0, 1)][axis]
+    R = np.eye(3)
+    R[i, i], R[i, j], R[j, i], R[j, j] = c, -s, s, c
+    return R
+
+
+def camera_from_table(elevation: float, roll: float) -> F64:
+    """Rotation from a support-plane frame (z up) to a camera (x right, y down, z forward) that
+    looks down at ``elevation`` rad over the plane, rolled by ``roll`` rad about its axis."""
+    c, s = np.cos(elevation), np.sin(elevation)
+    up = np.array([0.0, -c, -s])
+    x = np.array([1.0, 0.0, 0.0])
+    R = np.stack([x, np.cross(up, x), up], axis=1)
+    return _axis_rotation(2, roll) @ R
+
+
+def tabletop_rotations(rng: np.random.Generator, poses: Sequence[StablePoses], cfg: SceneConfig) -> F64:
+    """``(N, 3, 3)`` camera-frame rotations of ``len(poses)`` objects resting on one support
+    plane seen by one camera (see the module docstring)."""
+    lo, hi = np.radians(cfg.elevation_deg)
+    cam = camera_from_table(rng.uniform(lo, hi), np.radians(rng.uniform(-cfg.roll_deg, cfg.roll_deg)))
+    out = np.empty((len(poses), 3, 3))
+    tilt = np.radians(cfg.tilt_deg)
+    for i, sp in enumerate(poses):
+        rest = sp.rotations[rng.choice(len(sp.probabilities), p=sp.probabilities)]
+        jitter = _axis_rotation(0, rng.uniform(-tilt, tilt)) @ _axis_rotation(1, rng.uniform(-tilt, tilt))
+        out[i] = cam @ jitter @ _axis_rotation(2, rng.uniform(0.0, 2.0 * np.pi)) @ rest
+    return out
+
+
 def sample_poses(
     rng: np.random.Generator,
     radii: F64,
     camera: CameraSpec,
     cfg: SceneConfig,
     max_tries: int = 60,
+    poses: Sequence[StablePoses] | None = None,
 ) -> tuple[F64, F64]:
     """Rotations ``(N,3,3)`` and translations ``(N,3)`` mm for objects of bounding radius
-    ``radii (N,)`` mm, crowded around a random cluster centre without interpenetration."""
+    ``radii (N,)`` mm, crowded around a random cluster centre without interpenetration.
+    ``poses[i]``: the stable poses of object ``i`` (needed for ``cfg.rotations == "tabletop"``)."""
     n = len(radii)
     K_inv = np.linalg.inv(camera.K)
     w, h = camera.width, camera.height
     centre = np.array([rng.uniform(0.3, 0.7) * w, rng.uniform(0.3, 0.7) * h])
-    R = random_rotations(rng, n)
+    if cfg.rotations == "tabletop":
+        if poses is None or len(poses) != n:
+            raise InvalidInputError("tabletop rotations need the stable poses of every object")
+        R = tabletop_rotations(rng, poses, cfg)
+    else:
+        R = random_rotations(rng, n)
     t = np.zeros((n, 3))
     placed: list[int] = []
     for i in range(n):
@@ -231,9 +313,11 @@ def compose_image(
     cfg: SceneConfig,
     background_files: Sequence[Path] | None = None,
     max_scene_tries: int = 10,
+    poses: Sequence[StablePoses] | None = None,
 ) -> SceneImage:
     """Samples, renders and annotates one image. ``obj_ids[k]`` is the BOP id of renderer mesh
-    ``k`` and ``radii[k]`` its bounding radius (mm)."""
+    ``k``, ``radii[k]`` its bounding radius (mm) and ``poses[k]`` its stable poses (tabletop
+    rotations only)."""
     import cv2
 
     K, w, h = camera.K, camera.width, camera.height
@@ -246,7 +330,8 @@ def compose_image(
         order = rng.permutation(n_avail)
         extra = rng.integers(0, n_avail, max(0, n - n_avail))
         mesh_idx = np.concatenate([order[:n], extra]).astype(np.int64)
-        R, t = sample_poses(rng, radii[mesh_idx], camera, cfg)
+        sel = None if poses is None else [poses[int(k)] for k in mesh_idx]
+        R, t = sample_poses(rng, radii[mesh_idx], camera, cfg, poses=sel)
         masks, bbox = renderer.silhouettes(K, w, h, mesh_idx, R, t, pad=max(w, h))
         px_all = masks.sum(axis=(1, 2))
         keep = np.arange(len(mesh_idx))

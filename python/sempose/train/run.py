@@ -115,6 +115,28 @@ def load_model_config(cfg: TrainConfig) -> Any:
     return load_config(cfg.model, cfg.model_overrides or None)
 
 
+#: Step of the continuous-symmetry discretisation for the symmetry-aware rotation loss (rad):
+#: 10° gives 18 rotations 20° apart per axis (metrics.symmetry_transforms' rule), so the loss's
+#: minimum is within 10° of the exact one, and 17× cheaper than the evaluator's 315.
+LOSS_SYM_STEP = np.radians(10.0)
+
+
+def loss_symmetries(dataset: Any, objects: Sequence[int]) -> dict[int, np.ndarray]:
+    """obj_id → symmetry rotations ``(S, 3, 3)`` (identity first) from the dataset's
+    ``models_info.json`` (``symmetries_discrete`` and ``symmetries_continuous``)."""
+    from sempose.metrics import symmetry_transforms
+
+    info = dataset.models_info
+    out = {}
+    for o in objects:
+        if o not in info:
+            raise ConfigError(
+                f"{dataset.models_info_path}: no entry for obj_id {o} (symmetric rotation loss)"
+            )
+        out[int(o)] = symmetry_transforms(info[o], LOSS_SYM_STEP)[:, :3, :3].copy()
+    return out
+
+
 def build_trainer(
     cfg: TrainConfig, out_dir: str | Path, assign_fn: Any = None, progress: bool = True
 ) -> Trainer:
@@ -139,6 +161,9 @@ def build_trainer(
         return roots[root]
 
     sources = [(dataset(s.root or d.root or "").split(s.split), s.ratio) for s in d.train]
+    symmetries = None
+    if mcfg.loss.symmetric_rotation:
+        symmetries = loss_symmetries(dataset(d.train[0].root or d.root or ""), mcfg.objects)
     train_set = BopTrainDataset(
         sources,
         objects=mcfg.objects,
@@ -149,6 +174,7 @@ def build_trainer(
         assign_fn=assign_fn,
         assign_kwargs={"focal_ref": float(mcfg.coder.focal_ref)} if assign_fn is None else None,
         visibility_cache=d.visibility_cache,
+        symmetries=symmetries,
     )
     sampler = ResumableSampler(
         train_set.source_sizes,
