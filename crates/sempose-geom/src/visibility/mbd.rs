@@ -1,5 +1,8 @@
 //! Steps 4–5: border seeds and FastMBD.
 
+// Index loops over slices cut to one length are the form the vectoriser handles best here.
+#![allow(clippy::needless_range_loop)]
+
 use super::INITIAL_DISTANCE;
 
 /// Border seeds `(x, y)` of an `h × w` crop (step 4).
@@ -23,17 +26,7 @@ pub fn border_seeds(h: usize, w: usize, step: usize) -> Vec<(usize, usize)> {
     seeds
 }
 
-/// FastMBD state, one record per pixel (array of structures: a pixel's whole state is one
-/// load / store). Seeds are kept in image coordinates for every pass: the squared seed distance is the same in the frame of
-/// the inverse raster pass (the image turned by 180°), so the inverse pass runs in place, in
-/// reverse index order, with the neighbours below and to the right.
-struct MbdState {
-    /// Path state per pixel.
-    px: Vec<Px>,
-    /// Pixel colours, packed as [`Px::hi`].
-    img: Vec<u32>,
-}
-
+/// Marks an unreached pixel (no seed yet): its path is never offered.
 const NO_SEED: i32 = i32::MIN / 4;
 
 /// `(b / 255)²` exactly as step 5 computes it.
@@ -43,82 +36,325 @@ fn barrier_cost(b: u8) -> f64 {
     v * v
 }
 
-/// Path state of one pixel carried through a pass; `hi` / `lo` hold the three channels in
-/// bytes 0, 1, 2 (one register each instead of six bytes).
-#[derive(Clone, Copy)]
-struct Px {
-    d: f64,
-    sx: i32,
-    sy: i32,
-    hi: u32,
-    lo: u32,
+/// FastMBD state, structure of arrays (row-major, one entry per pixel): distance `d`, seed
+/// `sx`, `sy`, per-channel running max `hi[c]` / min `lo[c]` along the path (one plane per
+/// channel), and the colour planes `img[c]`.
+///
+/// Seeds are kept in image coordinates for every pass: the squared seed distance is the same
+/// in the frame of the inverse raster pass (the image turned by 180°), so the inverse pass
+/// runs in place, rows bottom to top and pixels right to left, with the neighbours below and
+/// to the right.
+///
+/// A row of a pass is done in three steps with the same result as the pixel-by-pixel order
+/// (each pixel is offered the same paths, in the same order, as in that order):
+/// 1. the offers of the vertical neighbours (row above / below, final for this pass), which
+///    depend on nothing else in the row: branch-free loops over plain slices, vectorised by
+///    the compiler ([`offer_costs`], [`take_offers`]);
+/// 2. the cost of offering each pixel the path of its predecessor in the row *as step 1 left
+///    it*, also vectorised ([`offer_costs`]): that is the predecessor's final path whenever
+///    the scan below did not change it;
+/// 3. the scan in row order ([`row_scan`]), the only sequential part: a pixel whose
+///    predecessor kept its step-1 path compares the precomputed cost with its distance;
+///    only after a change (the minority) is the cost computed again from the new path.
+struct MbdState {
+    w: usize,
+    d: Vec<f64>,
+    sx: Vec<i32>,
+    sy: Vec<i32>,
+    hi: [Vec<u8>; 3],
+    lo: [Vec<u8>; 3],
+    img: [Vec<u8>; 3],
+    /// Row scratch, reused by every row of every pass.
+    scratch: Scratch,
 }
 
-#[inline(always)]
-fn pack(c: [u8; 3]) -> u32 {
-    c[0] as u32 | (c[1] as u32) << 8 | (c[2] as u32) << 16
+/// Per-row buffers of steps 1–2 (`w` entries each).
+struct Scratch {
+    cand_hi: [Vec<u8>; 3],
+    cand_lo: [Vec<u8>; 3],
+    bar: Vec<u8>,
+    cost: Vec<f64>,
+    take: Vec<u32>,
+    take8: Vec<u8>,
+    /// Step 2: at pixel `x`, the cost of its predecessor's step-1 path (`∞` where none).
+    left: Vec<f64>,
 }
 
-/// Offers pixel `(x, y)` with colour `i` (channels) and state `cur` the path of neighbour `n`
-/// (step 5's update rule, strict `<`). `cost` is `lut[barrier] + factor·dist²` with the
-/// integer squared distance converted once (exact in `f64`: the same value as summing the
-/// squares in `f64`). Branchy on purpose: after the first pass most offers are refused and
-/// predicted so.
+/// Paths (seed and running max / min per channel) of a run of pixels.
+struct Paths<'a> {
+    sx: &'a [i32],
+    sy: &'a [i32],
+    hi: [&'a [u8]; 3],
+    lo: [&'a [u8]; 3],
+}
+
+/// Mutable state of one row.
+struct RowMut<'a> {
+    d: &'a mut [f64],
+    sx: &'a mut [i32],
+    sy: &'a mut [i32],
+    hi: [&'a mut [u8]; 3],
+    lo: [&'a mut [u8]; 3],
+}
+
+/// Row `p` of `v` (mutable) and row `q` (shared), `p != q`, rows of `n` items.
+fn row_pair<T>(v: &mut [T], n: usize, p: usize, q: usize) -> (&mut [T], &[T]) {
+    if q < p {
+        let (a, b) = v.split_at_mut(p * n);
+        (&mut b[..n], &a[q * n..(q + 1) * n])
+    } else {
+        let (a, b) = v.split_at_mut(q * n);
+        (&mut a[p * n..(p + 1) * n], &b[..n])
+    }
+}
+
+/// The cost of offering the paths `nb` to the pixels of colours `img` at `x = x0, x0 + 1, …`
+/// of row `y` (all slices of one length `n`; `cost[..n]`, `∞` where a path is unseeded), the
+/// candidate max / min per channel in `cand_hi` / `cand_lo` and the barrier in `bar`.
+/// Branch-free loops that vectorise. The barrier cost is computed as [`barrier_cost`] (the
+/// same operations, so the same value) and the squared seed distance in `f64`: exact (every
+/// coordinate difference is below 2²⁶, so the squares and their sum are integers below 2⁵³),
+/// hence equal to the integer sum converted, as step 5 has it.
+#[allow(clippy::too_many_arguments)]
+fn offer_costs(sc: &mut Scratch, nb: &Paths<'_>, img: [&[u8]; 3], x0: i32, y: i32, factor: f64) {
+    let n = nb.sx.len();
+    for c in 0..3 {
+        let (ch, cl) = (&mut sc.cand_hi[c][..n], &mut sc.cand_lo[c][..n]);
+        let (nh, nl, im) = (&nb.hi[c][..n], &nb.lo[c][..n], &img[c][..n]);
+        for i in 0..n {
+            ch[i] = nh[i].max(im[i]);
+            cl[i] = nl[i].min(im[i]);
+        }
+    }
+    let bar = &mut sc.bar[..n];
+    let [h0, h1, h2] = &sc.cand_hi;
+    let [l0, l1, l2] = &sc.cand_lo;
+    let (h0, h1, h2, l0, l1, l2) = (&h0[..n], &h1[..n], &h2[..n], &l0[..n], &l1[..n], &l2[..n]);
+    for i in 0..n {
+        bar[i] = (h0[i] - l0[i]).max(h1[i] - l1[i]).max(h2[i] - l2[i]);
+    }
+    let (cost, sx, sy) = (&mut sc.cost[..n], &nb.sx[..n], &nb.sy[..n]);
+    for i in 0..n {
+        let v = bar[i] as f64 / 255.0;
+        let dx = sx[i].wrapping_sub(x0.wrapping_add(i as i32)) as f64;
+        let dy = sy[i].wrapping_sub(y) as f64;
+        let c = v * v + factor * (dx * dx + dy * dy);
+        cost[i] = if sx[i] != NO_SEED { c } else { f64::INFINITY };
+    }
+}
+
+/// Step 1's decision: the pixels of `row` whose distance is above `sc.cost` take the offered
+/// paths (`nb`, candidates in `sc`). Branch-free (selects): the taken / refused pattern is
+/// close to random in the first passes.
+fn take_offers(sc: &mut Scratch, row: &mut RowMut<'_>, nb: &Paths<'_>) {
+    let n = row.d.len();
+    let (d, cost, take, take8) = (
+        &mut row.d[..n],
+        &sc.cost[..n],
+        &mut sc.take[..n],
+        &mut sc.take8[..n],
+    );
+    for i in 0..n {
+        let t = cost[i] < d[i];
+        take[i] = (t as u32).wrapping_neg();
+        d[i] = if t { cost[i] } else { d[i] };
+    }
+    for i in 0..n {
+        take8[i] = take[i] as u8;
+    }
+    for (dst, src) in [(&mut *row.sx, nb.sx), (&mut *row.sy, nb.sy)] {
+        let (dst, src) = (&mut dst[..n], &src[..n]);
+        for i in 0..n {
+            let m = take[i] as i32;
+            dst[i] = (src[i] & m) | (dst[i] & !m);
+        }
+    }
+    for c in 0..3 {
+        for (dst, src) in [
+            (&mut *row.hi[c], &sc.cand_hi[c]),
+            (&mut *row.lo[c], &sc.cand_lo[c]),
+        ] {
+            let (dst, src) = (&mut dst[..n], &src[..n]);
+            for i in 0..n {
+                let m = take8[i];
+                dst[i] = (src[i] & m) | (dst[i] & !m);
+            }
+        }
+    }
+}
+
+/// Max / min of a path extended by colour `c`, and the barrier of the extended path.
 #[inline(always)]
-fn relax(cur: &mut Px, n: Px, i: [u32; 3], x: i32, y: i32, factor: f64, lut: &[f64; 256]) {
-    let m0 = (n.hi & 0xff).max(i[0]);
-    let m1 = ((n.hi >> 8) & 0xff).max(i[1]);
-    let m2 = (n.hi >> 16).max(i[2]);
-    let l0 = (n.lo & 0xff).min(i[0]);
-    let l1 = ((n.lo >> 8) & 0xff).min(i[1]);
-    let l2 = (n.lo >> 16).min(i[2]);
-    let bar = (m0 - l0).max(m1 - l1).max(m2 - l2);
-    let dx = n.sx as i64 - x as i64;
-    let dy = n.sy as i64 - y as i64;
-    let cost = lut[(bar & 0xff) as usize] + factor * (dx * dx + dy * dy) as f64;
-    if n.sx != NO_SEED && cost < cur.d {
-        *cur = Px {
-            d: cost,
-            sx: n.sx,
-            sy: n.sy,
-            hi: m0 | m1 << 8 | m2 << 16,
-            lo: l0 | l1 << 8 | l2 << 16,
-        };
+fn extend(hi: [u8; 3], lo: [u8; 3], c: [u8; 3]) -> ([u8; 3], [u8; 3], u8) {
+    let m = [hi[0].max(c[0]), hi[1].max(c[1]), hi[2].max(c[2])];
+    let k = [lo[0].min(c[0]), lo[1].min(c[1]), lo[2].min(c[2])];
+    let bar = (m[0] - k[0]).max(m[1] - k[1]).max(m[2] - k[2]);
+    (m, k, bar)
+}
+
+/// Step 3 of a row (see [`MbdState`]): each pixel, in scan order (`REV`: right to left), is
+/// offered the path of the previous one in its final state of this pass. `left[x]` is the
+/// cost of the previous pixel's step-1 path; the cost is recomputed (with the table `lut` of
+/// [`barrier_cost`]) only when the previous pixel has just taken a new path.
+#[allow(clippy::too_many_arguments)]
+fn row_scan<const REV: bool>(
+    row: &mut RowMut<'_>,
+    img: [&[u8]; 3],
+    left: &[f64],
+    y: i32,
+    factor: f64,
+    lut: &[f64; 256],
+) {
+    let n = row.d.len();
+    let (d, sx, sy) = (&mut row.d[..n], &mut row.sx[..n], &mut row.sy[..n]);
+    let [h0, h1, h2] = &mut row.hi;
+    let [l0, l1, l2] = &mut row.lo;
+    let (h0, h1, h2) = (&mut h0[..n], &mut h1[..n], &mut h2[..n]);
+    let (l0, l1, l2) = (&mut l0[..n], &mut l1[..n], &mut l2[..n]);
+    let (i0, i1, i2, left) = (&img[0][..n], &img[1][..n], &img[2][..n], &left[..n]);
+    // The previous pixel's path when the scan has just changed it.
+    let mut changed = false;
+    let (mut psx, mut psy) = (NO_SEED, NO_SEED);
+    let (mut phi, mut plo) = ([0u8; 3], [0u8; 3]);
+    for i in 1..n {
+        let (x, xp) = if REV { (n - 1 - i, n - i) } else { (i, i - 1) };
+        if changed {
+            let (m, k, bar) = extend(phi, plo, [i0[x], i1[x], i2[x]]);
+            let dx = psx as i64 - x as i64;
+            let dy = psy as i64 - y as i64;
+            let cost = lut[bar as usize] + factor * (dx * dx + dy * dy) as f64;
+            if cost < d[x] {
+                (d[x], sx[x], sy[x]) = (cost, psx, psy);
+                (h0[x], h1[x], h2[x]) = (m[0], m[1], m[2]);
+                (l0[x], l1[x], l2[x]) = (k[0], k[1], k[2]);
+                (phi, plo) = (m, k);
+            } else {
+                changed = false;
+            }
+        } else if left[x] < d[x] {
+            (psx, psy) = (sx[xp], sy[xp]);
+            let (m, k, _) = extend(
+                [h0[xp], h1[xp], h2[xp]],
+                [l0[xp], l1[xp], l2[xp]],
+                [i0[x], i1[x], i2[x]],
+            );
+            (d[x], sx[x], sy[x]) = (left[x], psx, psy);
+            (h0[x], h1[x], h2[x]) = (m[0], m[1], m[2]);
+            (l0[x], l1[x], l2[x]) = (k[0], k[1], k[2]);
+            (phi, plo) = (m, k);
+            changed = true;
+        }
     }
 }
 
 impl MbdState {
+    fn row_mut(&mut self, y: usize) -> (RowMut<'_>, [&[u8]; 3], &mut Scratch) {
+        let w = self.w;
+        let r = y * w..(y + 1) * w;
+        let [h0, h1, h2] = &mut self.hi;
+        let [l0, l1, l2] = &mut self.lo;
+        let [i0, i1, i2] = &self.img;
+        (
+            RowMut {
+                d: &mut self.d[r.clone()],
+                sx: &mut self.sx[r.clone()],
+                sy: &mut self.sy[r.clone()],
+                hi: [&mut h0[r.clone()], &mut h1[r.clone()], &mut h2[r.clone()]],
+                lo: [&mut l0[r.clone()], &mut l1[r.clone()], &mut l2[r.clone()]],
+            },
+            [&i0[r.clone()], &i1[r.clone()], &i2[r]],
+            &mut self.scratch,
+        )
+    }
+
+    /// Step 1 of row `p`: offers of row `q`.
+    fn vertical_offers(&mut self, p: usize, q: usize, factor: f64) {
+        let w = self.w;
+        let (d, _) = row_pair(&mut self.d, w, p, q);
+        let (sx, qsx) = row_pair(&mut self.sx, w, p, q);
+        let (sy, qsy) = row_pair(&mut self.sy, w, p, q);
+        let [h0, h1, h2] = &mut self.hi;
+        let [l0, l1, l2] = &mut self.lo;
+        let ((h0, qh0), (h1, qh1), (h2, qh2)) = (
+            row_pair(h0, w, p, q),
+            row_pair(h1, w, p, q),
+            row_pair(h2, w, p, q),
+        );
+        let ((l0, ql0), (l1, ql1), (l2, ql2)) = (
+            row_pair(l0, w, p, q),
+            row_pair(l1, w, p, q),
+            row_pair(l2, w, p, q),
+        );
+        let r = p * w..(p + 1) * w;
+        let img = [
+            &self.img[0][r.clone()],
+            &self.img[1][r.clone()],
+            &self.img[2][r],
+        ];
+        let nb = Paths {
+            sx: qsx,
+            sy: qsy,
+            hi: [qh0, qh1, qh2],
+            lo: [ql0, ql1, ql2],
+        };
+        let mut row = RowMut {
+            d,
+            sx,
+            sy,
+            hi: [h0, h1, h2],
+            lo: [l0, l1, l2],
+        };
+        offer_costs(&mut self.scratch, &nb, img, 0, p as i32, factor);
+        take_offers(&mut self.scratch, &mut row, &nb);
+    }
+
+    /// Steps 2–3 of row `y`.
+    fn scan<const REV: bool>(&mut self, y: usize, factor: f64, lut: &[f64; 256]) {
+        let w = self.w;
+        if w < 2 {
+            return;
+        }
+        let (mut row, img, sc) = self.row_mut(y);
+        // Step 2: predecessor of `x` is `x − 1` (raster) or `x + 1` (inverse raster).
+        let (pred, tgt) = if REV {
+            (1..w, 0..w - 1)
+        } else {
+            (0..w - 1, 1..w)
+        };
+        let nb = Paths {
+            sx: &row.sx[pred.clone()],
+            sy: &row.sy[pred.clone()],
+            hi: [
+                &row.hi[0][pred.clone()],
+                &row.hi[1][pred.clone()],
+                &row.hi[2][pred.clone()],
+            ],
+            lo: [
+                &row.lo[0][pred.clone()],
+                &row.lo[1][pred.clone()],
+                &row.lo[2][pred],
+            ],
+        };
+        let timg = [
+            &img[0][tgt.clone()],
+            &img[1][tgt.clone()],
+            &img[2][tgt.clone()],
+        ];
+        offer_costs(sc, &nb, timg, tgt.start as i32, y as i32, factor);
+        sc.left[tgt.clone()].copy_from_slice(&sc.cost[..w - 1]);
+        row_scan::<REV>(&mut row, img, &sc.left, y as i32, factor, lut);
+    }
+
     /// One pass: raster (`REV = false`: rows top to bottom, pixels left to right, neighbours
     /// above then left) or inverse raster (`REV = true`: the reverse order, neighbours below
-    /// then right). Per pixel the "vertical" neighbour first, then the previous pixel of the
-    /// row, whose final state of this pass is carried in registers.
-    fn pass<const REV: bool>(&mut self, h: usize, w: usize, factor: f64, lut: &[f64; 256]) {
-        let px = &mut self.px[..h * w];
-        let img = &self.img[..h * w];
+    /// then right).
+    fn pass<const REV: bool>(&mut self, h: usize, factor: f64, lut: &[f64; 256]) {
         for yi in 0..h {
             let y = if REV { h - 1 - yi } else { yi };
-            let mut prev = Px {
-                d: 0.0,
-                sx: NO_SEED,
-                sy: NO_SEED,
-                hi: 0,
-                lo: 0,
-            };
-            for xi in 0..w {
-                let x = if REV { w - 1 - xi } else { xi };
-                let p = y * w + x;
-                let c = img[p];
-                let i = [c & 0xff, (c >> 8) & 0xff, c >> 16];
-                let mut cur = px[p];
-                if yi > 0 {
-                    let q = if REV { p + w } else { p - w };
-                    relax(&mut cur, px[q], i, x as i32, y as i32, factor, lut);
-                }
-                // `prev` is unseeded (never taken) at the row start.
-                relax(&mut cur, prev, i, x as i32, y as i32, factor, lut);
-                px[p] = cur;
-                prev = cur;
+            if yi > 0 {
+                self.vertical_offers(y, if REV { y + 1 } else { y - 1 }, factor);
             }
+            self.scan::<REV>(y, factor, lut);
         }
     }
 }
@@ -135,28 +371,34 @@ pub fn fast_mbd(
     passes: usize,
     factor: f64,
 ) -> Vec<f64> {
+    let n = h * w;
+    let plane = |c: usize| -> Vec<u8> { img.chunks_exact(3).map(|p| p[c]).collect() };
+    let planes = [plane(0), plane(1), plane(2)];
+    let row8 = || vec![0u8; w];
     let mut st = MbdState {
-        px: img
-            .chunks_exact(3)
-            .map(|c| Px {
-                d: INITIAL_DISTANCE,
-                sx: NO_SEED,
-                sy: NO_SEED,
-                hi: pack([c[0], c[1], c[2]]),
-                lo: pack([c[0], c[1], c[2]]),
-            })
-            .collect(),
-        img: img
-            .chunks_exact(3)
-            .map(|c| pack([c[0], c[1], c[2]]))
-            .collect(),
+        w,
+        d: vec![INITIAL_DISTANCE; n],
+        sx: vec![NO_SEED; n],
+        sy: vec![NO_SEED; n],
+        hi: planes.clone(),
+        lo: planes.clone(),
+        img: planes,
+        scratch: Scratch {
+            cand_hi: [row8(), row8(), row8()],
+            cand_lo: [row8(), row8(), row8()],
+            bar: row8(),
+            cost: vec![0.0; w],
+            take: vec![0; w],
+            take8: row8(),
+            left: vec![f64::INFINITY; w],
+        },
     };
     for &(x, y) in seeds {
         if x < w && y < h {
             let p = y * w + x;
-            st.px[p].d = 0.0;
-            st.px[p].sx = x as i32;
-            st.px[p].sy = y as i32;
+            st.d[p] = 0.0;
+            st.sx[p] = x as i32;
+            st.sy[p] = y as i32;
         }
     }
     let mut lut = [0.0f64; 256];
@@ -165,10 +407,10 @@ pub fn fast_mbd(
     }
     for pass in 0..passes {
         if pass % 2 == 0 {
-            st.pass::<false>(h, w, factor, &lut);
+            st.pass::<false>(h, factor, &lut);
         } else {
-            st.pass::<true>(h, w, factor, &lut);
+            st.pass::<true>(h, factor, &lut);
         }
     }
-    st.px.iter().map(|p| p.d).collect()
+    st.d
 }

@@ -30,6 +30,8 @@
 //! full-image map is this crop pasted into zeros. Boxes run in parallel (rayon), and so do all
 //! boxes of all images in [`visibility_maps_batch`].
 
+#[cfg(test)]
+mod baseline;
 mod blur;
 mod mbd;
 mod resize;

@@ -136,7 +136,7 @@ fn fast_mbd_matches_reference() {
         }
         let img = gaussian_blur_u8(&img, h, w, 3, 3, 0.0);
         let seeds = border_seeds(h, w, 3);
-        for passes in [1, 2, 4, 5] {
+        for passes in [1, 2, 3, 4, 5, 8] {
             let a = fast_mbd(&img, h, w, &seeds, passes, 1e-4);
             let b = fast_mbd_reference(&img, h, w, &seeds, passes, 1e-4);
             assert_eq!(a, b, "{h}x{w} passes {passes}");
@@ -220,15 +220,18 @@ fn bench_box_stages() {
     let params = MbdParams::default();
     let pb = pixel_box([100.0, 100.0, 300.0, 300.0], ih, iw, 0).unwrap();
     let crop = gaussian_blur_u8(&raw[..220 * 220 * 3], 220, 220, 3, 9, 0.0);
-    let reps = 200;
+    // Minimum over batches of the mean time per call: robust to other load on the machine.
     let time = |name: &str, f: &mut dyn FnMut()| {
         f();
-        let t = std::time::Instant::now();
-        for _ in 0..reps {
-            f();
+        let mut best = f64::INFINITY;
+        for _ in 0..30 {
+            let t = std::time::Instant::now();
+            for _ in 0..10 {
+                f();
+            }
+            best = best.min(t.elapsed().as_secs_f64() / 10.0 * 1e3);
         }
-        let ms = t.elapsed().as_secs_f64() / reps as f64 * 1e3;
-        println!("{name}: {ms:.4} ms");
+        println!("{name}: {best:.4} ms");
     };
     let resized = resize_bilinear_u8(&crop, 220, 220, 3, 150, 150);
     let blurred = gaussian_blur_u8(&resized, 150, 150, 3, 9, 0.0);
@@ -243,9 +246,16 @@ fn bench_box_stages() {
     time("blur", &mut || {
         std::hint::black_box(gaussian_blur_u8(&resized, 150, 150, 3, 9, 0.0));
     });
+    time("fast_mbd (previous)", &mut || {
+        std::hint::black_box(baseline::fast_mbd_v1(&blurred, 150, 150, &seeds, 4, 2.5e-5));
+    });
     time("fast_mbd", &mut || {
         std::hint::black_box(fast_mbd(&blurred, 150, 150, &seeds, 4, 2.5e-5));
     });
+    assert_eq!(
+        baseline::fast_mbd_v1(&blurred, 150, 150, &seeds, 4, 2.5e-5),
+        fast_mbd(&blurred, 150, 150, &seeds, 4, 2.5e-5)
+    );
     time("resize f32", &mut || {
         std::hint::black_box(resize_bilinear_f32_window(
             &d,
