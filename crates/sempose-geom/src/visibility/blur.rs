@@ -1,5 +1,8 @@
 //! Step 3: OpenCV's 8-bit Gaussian blur (bit-exact, `BORDER_REFLECT_101`).
 
+// Index loops over slices cut to one length are the form the vectoriser handles best here.
+#![allow(clippy::needless_range_loop)]
+
 /// OpenCV's `getGaussianKernel(ksize, sigma)`: its fixed tables for `sigma <= 0` and
 /// `ksize <= 9`, else `exp(−x²/2σ²)` normalised, with `σ = 0.3·((ksize − 1)·0.5 − 1) + 0.8`
 /// when `sigma <= 0`.
@@ -57,6 +60,60 @@ pub(super) fn reflect101(i: i64, n: usize) -> usize {
     j as usize
 }
 
+// Row kernels of the fast blur. Slices as arguments: the compiler then knows they do not
+// overlap and vectorises the loops.
+
+fn widen(dst: &mut [u16], src: &[u8]) {
+    let src = &src[..dst.len()];
+    for j in 0..dst.len() {
+        dst[j] = src[j] as u16;
+    }
+}
+
+fn scale_u16(acc: &mut [u16], p: &[u16], k: u16) {
+    let p = &p[..acc.len()];
+    for j in 0..acc.len() {
+        acc[j] = k.wrapping_mul(p[j]);
+    }
+}
+
+/// `acc += k·(lo + hi)`; never wraps for the kernels of [`gaussian_blur_u8_fast`].
+fn mac_pair_u16(acc: &mut [u16], lo: &[u16], hi: &[u16], k: u16) {
+    let (lo, hi) = (&lo[..acc.len()], &hi[..acc.len()]);
+    for j in 0..acc.len() {
+        acc[j] = acc[j].wrapping_add(k.wrapping_mul(lo[j].wrapping_add(hi[j])));
+    }
+}
+
+fn to_f32(dst: &mut [f32], src: &[u16]) {
+    let src = &src[..dst.len()];
+    for j in 0..dst.len() {
+        dst[j] = src[j] as f32;
+    }
+}
+
+fn scale_f32(acc: &mut [f32], p: &[f32], k: f32, offset: f32) {
+    let p = &p[..acc.len()];
+    for j in 0..acc.len() {
+        acc[j] = offset + k * p[j];
+    }
+}
+
+fn mac_pair_f32(acc: &mut [f32], u: &[f32], v: &[f32], k: f32) {
+    let (u, v) = (&u[..acc.len()], &v[..acc.len()]);
+    for j in 0..acc.len() {
+        acc[j] += k * (u[j] + v[j]);
+    }
+}
+
+/// `dst = acc >> 16` (`acc`: exact integers below 2²⁴).
+fn shift16_u8(dst: &mut [u8], acc: &[f32]) {
+    let acc = &acc[..dst.len()];
+    for j in 0..dst.len() {
+        dst[j] = ((acc[j] as i32) >> 16) as u8;
+    }
+}
+
 /// [`gaussian_blur_u8`] for a symmetric kernel `k` of taps summing to 256: the same integer
 /// sums, computed faster. Horizontal pass in `u16` (every partial sum is at most
 /// `255·256`, and `k[i]·(a + b) <= 128·510` for the folded off-centre taps), vertical pass in
@@ -67,67 +124,46 @@ fn gaussian_blur_u8_fast(src: &[u8], h: usize, w: usize, c: usize, k: &[u32]) ->
     let row_len = w * c;
     let k16: Vec<u16> = k.iter().map(|&v| v as u16).collect();
     let kf: Vec<f32> = k.iter().map(|&v| v as f32).collect();
-    // Horizontal pass into f32 rows.
+    // Horizontal pass into f32 rows. (Index loops over slices cut to one length: the form
+    // the vectoriser handles.)
     let mut tmp = vec![0.0f32; h * row_len];
     let mut padded = vec![0u16; (w + 2 * r) * c];
     let mut acc16 = vec![0u16; row_len];
+    let border: Vec<(usize, usize)> = (0..r)
+        .chain(r + w..w + 2 * r)
+        .map(|px| (px, reflect101(px as i64 - r as i64, w)))
+        .collect();
     for (s, t) in src.chunks_exact(row_len).zip(tmp.chunks_exact_mut(row_len)) {
-        for (d, &v) in padded[r * c..(r + w) * c].iter_mut().zip(s) {
-            *d = v as u16;
-        }
-        for px in (0..r).chain(r + w..w + 2 * r) {
-            let sx = reflect101(px as i64 - r as i64, w);
+        widen(&mut padded[r * c..(r + w) * c], s);
+        for &(px, sx) in &border {
             for ch in 0..c {
                 padded[px * c + ch] = s[sx * c + ch] as u16;
             }
         }
-        let kc = k16[r];
-        for (a, &v) in acc16.iter_mut().zip(&padded[r * c..r * c + row_len]) {
-            *a = kc.wrapping_mul(v);
-        }
+        let acc = &mut acc16[..row_len];
+        scale_u16(acc, &padded[r * c..r * c + row_len], k16[r]);
         for (i, &ki) in k16[..r].iter().enumerate() {
             let lo = &padded[i * c..i * c + row_len];
             let hi = &padded[(ksize - 1 - i) * c..(ksize - 1 - i) * c + row_len];
-            // Never wraps (see above); fixed chunks of 8 lanes for the vectoriser.
-            let mut a8 = acc16.chunks_exact_mut(8);
-            let mut l8 = lo.chunks_exact(8);
-            let mut h8 = hi.chunks_exact(8);
-            for ((a, l), hv) in (&mut a8).zip(&mut l8).zip(&mut h8) {
-                for j in 0..8 {
-                    a[j] = a[j].wrapping_add(ki.wrapping_mul(l[j].wrapping_add(hv[j])));
-                }
-            }
-            let (a, l, hv) = (a8.into_remainder(), l8.remainder(), h8.remainder());
-            for j in 0..a.len() {
-                a[j] = a[j].wrapping_add(ki.wrapping_mul(l[j].wrapping_add(hv[j])));
-            }
+            mac_pair_u16(acc, lo, hi, ki);
         }
-        for (tv, &a) in t.iter_mut().zip(&acc16) {
-            *tv = a as f32;
-        }
+        to_f32(t, acc);
     }
-    // Vertical pass.
+    // Vertical pass; source rows of each tap offset, reflected at the borders.
+    let rows: Vec<usize> = (0..h + 2 * r)
+        .map(|yy| reflect101(yy as i64 - r as i64, h))
+        .collect();
+    let row = |yy: usize| -> &[f32] { &tmp[rows[yy] * row_len..(rows[yy] + 1) * row_len] };
     let mut out = vec![0u8; h * row_len];
     let mut acc = vec![0.0f32; row_len];
-    let row = |yy: i64| -> &[f32] {
-        let sy = reflect101(yy, h);
-        &tmp[sy * row_len..(sy + 1) * row_len]
-    };
     for (y, o) in out.chunks_exact_mut(row_len).enumerate() {
-        let y = y as i64;
-        let kc = kf[r];
-        for (a, &t) in acc.iter_mut().zip(row(y)) {
-            *a = 32768.0 + kc * t;
-        }
+        // Padded row `y + r` is source row `y`.
+        let acc = &mut acc[..row_len];
+        scale_f32(acc, row(y + r), kf[r], 32768.0);
         for (i, &ki) in kf[..r].iter().enumerate() {
-            let d = (r - i) as i64;
-            for ((a, &u), &v) in acc.iter_mut().zip(row(y - d)).zip(row(y + d)) {
-                *a += ki * (u + v);
-            }
+            mac_pair_f32(acc, row(y + i), row(y + ksize - 1 - i), ki);
         }
-        for (ov, &a) in o.iter_mut().zip(&acc) {
-            *ov = ((a as i32) >> 16) as u8;
-        }
+        shift16_u8(o, acc);
     }
     out
 }

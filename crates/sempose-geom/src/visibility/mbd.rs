@@ -111,12 +111,20 @@ fn row_pair<T>(v: &mut [T], n: usize, p: usize, q: usize) -> (&mut [T], &[T]) {
 /// The cost of offering the paths `nb` to the pixels of colours `img` at `x = x0, x0 + 1, …`
 /// of row `y` (all slices of one length `n`; `cost[..n]`, `∞` where a path is unseeded), the
 /// candidate max / min per channel in `cand_hi` / `cand_lo` and the barrier in `bar`.
-/// Branch-free loops that vectorise. The barrier cost is computed as [`barrier_cost`] (the
-/// same operations, so the same value) and the squared seed distance in `f64`: exact (every
+/// Branch-free loops that vectorise (but for the look-up of the barrier cost in `lut`, the
+/// table of [`barrier_cost`]). The squared seed distance is computed in `f64`: exact (every
 /// coordinate difference is below 2²⁶, so the squares and their sum are integers below 2⁵³),
 /// hence equal to the integer sum converted, as step 5 has it.
 #[allow(clippy::too_many_arguments)]
-fn offer_costs(sc: &mut Scratch, nb: &Paths<'_>, img: [&[u8]; 3], x0: i32, y: i32, factor: f64) {
+fn offer_costs(
+    sc: &mut Scratch,
+    nb: &Paths<'_>,
+    img: [&[u8]; 3],
+    x0: i32,
+    y: i32,
+    factor: f64,
+    lut: &[f64; 256],
+) {
     let n = nb.sx.len();
     for c in 0..3 {
         let (ch, cl) = (&mut sc.cand_hi[c][..n], &mut sc.cand_lo[c][..n]);
@@ -133,12 +141,15 @@ fn offer_costs(sc: &mut Scratch, nb: &Paths<'_>, img: [&[u8]; 3], x0: i32, y: i3
     for i in 0..n {
         bar[i] = (h0[i] - l0[i]).max(h1[i] - l1[i]).max(h2[i] - l2[i]);
     }
+    // The table look-up (scalar) is cheaper than the vector division it replaces.
     let (cost, sx, sy) = (&mut sc.cost[..n], &nb.sx[..n], &nb.sy[..n]);
     for i in 0..n {
-        let v = bar[i] as f64 / 255.0;
+        cost[i] = lut[bar[i] as usize];
+    }
+    for i in 0..n {
         let dx = sx[i].wrapping_sub(x0.wrapping_add(i as i32)) as f64;
         let dy = sy[i].wrapping_sub(y) as f64;
-        let c = v * v + factor * (dx * dx + dy * dy);
+        let c = cost[i] + factor * (dx * dx + dy * dy);
         cost[i] = if sx[i] != NO_SEED { c } else { f64::INFINITY };
     }
 }
@@ -268,7 +279,7 @@ impl MbdState {
     }
 
     /// Step 1 of row `p`: offers of row `q`.
-    fn vertical_offers(&mut self, p: usize, q: usize, factor: f64) {
+    fn vertical_offers(&mut self, p: usize, q: usize, factor: f64, lut: &[f64; 256]) {
         let w = self.w;
         let (d, _) = row_pair(&mut self.d, w, p, q);
         let (sx, qsx) = row_pair(&mut self.sx, w, p, q);
@@ -304,7 +315,7 @@ impl MbdState {
             hi: [h0, h1, h2],
             lo: [l0, l1, l2],
         };
-        offer_costs(&mut self.scratch, &nb, img, 0, p as i32, factor);
+        offer_costs(&mut self.scratch, &nb, img, 0, p as i32, factor, lut);
         take_offers(&mut self.scratch, &mut row, &nb);
     }
 
@@ -340,7 +351,7 @@ impl MbdState {
             &img[1][tgt.clone()],
             &img[2][tgt.clone()],
         ];
-        offer_costs(sc, &nb, timg, tgt.start as i32, y as i32, factor);
+        offer_costs(sc, &nb, timg, tgt.start as i32, y as i32, factor, lut);
         sc.left[tgt.clone()].copy_from_slice(&sc.cost[..w - 1]);
         row_scan::<REV>(&mut row, img, &sc.left, y as i32, factor, lut);
     }
@@ -352,7 +363,7 @@ impl MbdState {
         for yi in 0..h {
             let y = if REV { h - 1 - yi } else { yi };
             if yi > 0 {
-                self.vertical_offers(y, if REV { y + 1 } else { y - 1 }, factor);
+                self.vertical_offers(y, if REV { y + 1 } else { y - 1 }, factor, lut);
             }
             self.scan::<REV>(y, factor, lut);
         }

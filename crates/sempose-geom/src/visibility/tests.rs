@@ -306,3 +306,42 @@ fn bad_boxes() {
     let m = visibility_maps(&view, &[[-5.0, 2.0, 4.5, 20.0]], &p).unwrap();
     assert_eq!((m[0].x0, m[0].y0, m[0].width, m[0].height), (0, 2, 5, 8));
 }
+
+/// Profiling aid: `fast_mbd` on the stage-bench input, many times (not an assertion).
+#[test]
+#[ignore]
+fn profile_fast_mbd() {
+    let mut z = 7u64;
+    let mut raw = vec![0u8; 220 * 220 * 3];
+    for v in raw.iter_mut() {
+        z = splitmix64(z);
+        *v = (z & 0xff) as u8;
+    }
+    let crop = gaussian_blur_u8(&raw, 220, 220, 3, 9, 0.0);
+    let resized = resize_bilinear_u8(&crop, 220, 220, 3, 150, 150);
+    let blurred = gaussian_blur_u8(&resized, 150, 150, 3, 9, 0.0);
+    let seeds = border_seeds(150, 150, 3);
+    for _ in 0..2000 {
+        std::hint::black_box(fast_mbd(&blurred, 150, 150, &seeds, 4, 2.5e-5));
+    }
+}
+
+/// Profiling aid: the whole procedure for one 200×200 box, many times (not an assertion).
+#[test]
+#[ignore]
+fn profile_box_map() {
+    let (ih, iw) = (480usize, 640usize);
+    let mut z = 7u64;
+    let mut raw = vec![0u8; ih * iw * 3];
+    for v in raw.iter_mut() {
+        z = splitmix64(z);
+        *v = (z & 0xff) as u8;
+    }
+    let img = gaussian_blur_u8(&raw, ih, iw, 3, 9, 0.0);
+    let view = ImageView::new(&img, ih, iw, "img").unwrap();
+    let params = MbdParams::default();
+    let pb = pixel_box([100.0, 100.0, 300.0, 300.0], ih, iw, 0).unwrap();
+    for _ in 0..2000 {
+        std::hint::black_box(box_map(&view, pb, &params));
+    }
+}
