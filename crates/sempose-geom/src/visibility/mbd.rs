@@ -26,8 +26,9 @@ pub fn border_seeds(h: usize, w: usize, step: usize) -> Vec<(usize, usize)> {
     seeds
 }
 
-/// Marks an unreached pixel (no seed yet): its path is never offered.
-const NO_SEED: i32 = i32::MIN / 4;
+/// Seed coordinate of an unreached pixel. Its offers cost `∞` (or NaN when `factor = 0`):
+/// never below a distance, so never taken, with no test.
+const NO_SEED: f64 = f64::INFINITY;
 
 /// `(b / 255)²` exactly as step 5 computes it.
 #[inline(always)]
@@ -58,9 +59,11 @@ fn barrier_cost(b: u8) -> f64 {
 ///    only after a change (the minority) is the cost computed again from the new path.
 struct MbdState {
     w: usize,
+    /// `0, 1, …, w − 1` as `f64`.
+    xs: Vec<f64>,
     d: Vec<f64>,
-    sx: Vec<i32>,
-    sy: Vec<i32>,
+    sx: Vec<f64>,
+    sy: Vec<f64>,
     hi: [Vec<u8>; 3],
     lo: [Vec<u8>; 3],
     img: [Vec<u8>; 3],
@@ -74,7 +77,6 @@ struct Scratch {
     cand_lo: [Vec<u8>; 3],
     bar: Vec<u8>,
     cost: Vec<f64>,
-    take: Vec<u32>,
     take8: Vec<u8>,
     /// Step 2: at pixel `x`, the cost of its predecessor's step-1 path (`∞` where none).
     left: Vec<f64>,
@@ -82,8 +84,8 @@ struct Scratch {
 
 /// Paths (seed and running max / min per channel) of a run of pixels.
 struct Paths<'a> {
-    sx: &'a [i32],
-    sy: &'a [i32],
+    sx: &'a [f64],
+    sy: &'a [f64],
     hi: [&'a [u8]; 3],
     lo: [&'a [u8]; 3],
 }
@@ -91,8 +93,8 @@ struct Paths<'a> {
 /// Mutable state of one row.
 struct RowMut<'a> {
     d: &'a mut [f64],
-    sx: &'a mut [i32],
-    sy: &'a mut [i32],
+    sx: &'a mut [f64],
+    sy: &'a mut [f64],
     hi: [&'a mut [u8]; 3],
     lo: [&'a mut [u8]; 3],
 }
@@ -108,50 +110,106 @@ fn row_pair<T>(v: &mut [T], n: usize, p: usize, q: usize) -> (&mut [T], &[T]) {
     }
 }
 
-/// The cost of offering the paths `nb` to the pixels of colours `img` at `x = x0, x0 + 1, …`
-/// of row `y` (all slices of one length `n`; `cost[..n]`, `∞` where a path is unseeded), the
-/// candidate max / min per channel in `cand_hi` / `cand_lo` and the barrier in `bar`.
+// Row kernels. Slices as arguments: the compiler then knows they do not overlap and
+// vectorises the loops.
+
+/// Candidate max / min of one channel.
+fn cand_plane(ch: &mut [u8], cl: &mut [u8], nh: &[u8], nl: &[u8], im: &[u8]) {
+    let n = ch.len();
+    let (cl, nh, nl, im) = (&mut cl[..n], &nh[..n], &nl[..n], &im[..n]);
+    for i in 0..n {
+        ch[i] = nh[i].max(im[i]);
+        cl[i] = nl[i].min(im[i]);
+    }
+}
+
+/// Barrier: max over the channels of max − min.
+fn barrier(bar: &mut [u8], h: [&[u8]; 3], l: [&[u8]; 3]) {
+    let n = bar.len();
+    let (h0, h1, h2) = (&h[0][..n], &h[1][..n], &h[2][..n]);
+    let (l0, l1, l2) = (&l[0][..n], &l[1][..n], &l[2][..n]);
+    for i in 0..n {
+        bar[i] = (h0[i] - l0[i]).max(h1[i] - l1[i]).max(h2[i] - l2[i]);
+    }
+}
+
+/// `cost = lut[bar]` (a scalar look-up: cheaper than the vector division it replaces).
+fn lookup(cost: &mut [f64], bar: &[u8], lut: &[f64; 256]) {
+    let bar = &bar[..cost.len()];
+    for i in 0..cost.len() {
+        cost[i] = lut[bar[i] as usize];
+    }
+}
+
+/// `cost += factor·((sx − x)² + (sy − y)²)`.
+fn add_distance(cost: &mut [f64], sx: &[f64], sy: &[f64], xs: &[f64], y: f64, factor: f64) {
+    let n = cost.len();
+    let (sx, sy, xs) = (&sx[..n], &sy[..n], &xs[..n]);
+    for i in 0..n {
+        let dx = sx[i] - xs[i];
+        let dy = sy[i] - y;
+        cost[i] += factor * (dx * dx + dy * dy);
+    }
+}
+
+/// Where `cost < d`: take the cost; `take` is the mask (all ones where taken).
+fn decide(take: &mut [u8], d: &mut [f64], cost: &[f64]) {
+    let n = take.len();
+    let (d, cost) = (&mut d[..n], &cost[..n]);
+    for i in 0..n {
+        let t = cost[i] < d[i];
+        take[i] = (t as u8).wrapping_neg();
+        d[i] = if t { cost[i] } else { d[i] };
+    }
+}
+
+/// `(sx, sy) = (nsx, nsy)` where the mask `m` is all ones.
+fn select_seeds(sx: &mut [f64], sy: &mut [f64], nsx: &[f64], nsy: &[f64], m: &[u8]) {
+    let n = sx.len();
+    let (sy, nsx, nsy, m) = (&mut sy[..n], &nsx[..n], &nsy[..n], &m[..n]);
+    for i in 0..n {
+        let m = m[i] as i8 as i64 as u64;
+        sx[i] = f64::from_bits((nsx[i].to_bits() & m) | (sx[i].to_bits() & !m));
+        sy[i] = f64::from_bits((nsy[i].to_bits() & m) | (sy[i].to_bits() & !m));
+    }
+}
+
+/// `dst = src` where the mask `m` is all ones.
+fn select_u8(dst: &mut [u8], src: &[u8], m: &[u8]) {
+    let n = dst.len();
+    let (src, m) = (&src[..n], &m[..n]);
+    for i in 0..n {
+        dst[i] = (src[i] & m[i]) | (dst[i] & !m[i]);
+    }
+}
+
+/// The cost of offering the paths `nb` to the pixels of colours `img` at `x = xs[0], xs[1],
+/// …` of row `y` (all slices of one length `n`) into `sc.cost[..n]` (`∞` or NaN where a path
+/// is unseeded), the candidate max / min per channel in `sc.cand_hi` / `sc.cand_lo`.
 /// Branch-free loops that vectorise (but for the look-up of the barrier cost in `lut`, the
-/// table of [`barrier_cost`]). The squared seed distance is computed in `f64`: exact (every
-/// coordinate difference is below 2²⁶, so the squares and their sum are integers below 2⁵³),
-/// hence equal to the integer sum converted, as step 5 has it.
-#[allow(clippy::too_many_arguments)]
+/// table of [`barrier_cost`]). The seed coordinates are integers held in `f64`, and the
+/// squared seed distance is computed in `f64`: exact (every coordinate difference is below
+/// 2²⁶, so the squares and their sum are integers below 2⁵³), hence equal to the integer sum
+/// converted, as step 5 has it.
 fn offer_costs(
     sc: &mut Scratch,
     nb: &Paths<'_>,
     img: [&[u8]; 3],
-    x0: i32,
-    y: i32,
+    xs: &[f64],
+    y: f64,
     factor: f64,
     lut: &[f64; 256],
 ) {
     let n = nb.sx.len();
     for c in 0..3 {
         let (ch, cl) = (&mut sc.cand_hi[c][..n], &mut sc.cand_lo[c][..n]);
-        let (nh, nl, im) = (&nb.hi[c][..n], &nb.lo[c][..n], &img[c][..n]);
-        for i in 0..n {
-            ch[i] = nh[i].max(im[i]);
-            cl[i] = nl[i].min(im[i]);
-        }
+        cand_plane(ch, cl, nb.hi[c], nb.lo[c], img[c]);
     }
-    let bar = &mut sc.bar[..n];
     let [h0, h1, h2] = &sc.cand_hi;
     let [l0, l1, l2] = &sc.cand_lo;
-    let (h0, h1, h2, l0, l1, l2) = (&h0[..n], &h1[..n], &h2[..n], &l0[..n], &l1[..n], &l2[..n]);
-    for i in 0..n {
-        bar[i] = (h0[i] - l0[i]).max(h1[i] - l1[i]).max(h2[i] - l2[i]);
-    }
-    // The table look-up (scalar) is cheaper than the vector division it replaces.
-    let (cost, sx, sy) = (&mut sc.cost[..n], &nb.sx[..n], &nb.sy[..n]);
-    for i in 0..n {
-        cost[i] = lut[bar[i] as usize];
-    }
-    for i in 0..n {
-        let dx = sx[i].wrapping_sub(x0.wrapping_add(i as i32)) as f64;
-        let dy = sy[i].wrapping_sub(y) as f64;
-        let c = cost[i] + factor * (dx * dx + dy * dy);
-        cost[i] = if sx[i] != NO_SEED { c } else { f64::INFINITY };
-    }
+    barrier(&mut sc.bar[..n], [h0, h1, h2], [l0, l1, l2]);
+    lookup(&mut sc.cost[..n], &sc.bar, lut);
+    add_distance(&mut sc.cost[..n], nb.sx, nb.sy, xs, y, factor);
 }
 
 /// Step 1's decision: the pixels of `row` whose distance is above `sc.cost` take the offered
@@ -159,38 +217,12 @@ fn offer_costs(
 /// close to random in the first passes.
 fn take_offers(sc: &mut Scratch, row: &mut RowMut<'_>, nb: &Paths<'_>) {
     let n = row.d.len();
-    let (d, cost, take, take8) = (
-        &mut row.d[..n],
-        &sc.cost[..n],
-        &mut sc.take[..n],
-        &mut sc.take8[..n],
-    );
-    for i in 0..n {
-        let t = cost[i] < d[i];
-        take[i] = (t as u32).wrapping_neg();
-        d[i] = if t { cost[i] } else { d[i] };
-    }
-    for i in 0..n {
-        take8[i] = take[i] as u8;
-    }
-    for (dst, src) in [(&mut *row.sx, nb.sx), (&mut *row.sy, nb.sy)] {
-        let (dst, src) = (&mut dst[..n], &src[..n]);
-        for i in 0..n {
-            let m = take[i] as i32;
-            dst[i] = (src[i] & m) | (dst[i] & !m);
-        }
-    }
+    let take = &mut sc.take8[..n];
+    decide(take, row.d, &sc.cost);
+    select_seeds(row.sx, row.sy, nb.sx, nb.sy, take);
     for c in 0..3 {
-        for (dst, src) in [
-            (&mut *row.hi[c], &sc.cand_hi[c]),
-            (&mut *row.lo[c], &sc.cand_lo[c]),
-        ] {
-            let (dst, src) = (&mut dst[..n], &src[..n]);
-            for i in 0..n {
-                let m = take8[i];
-                dst[i] = (src[i] & m) | (dst[i] & !m);
-            }
-        }
+        select_u8(row.hi[c], &sc.cand_hi[c], &sc.take8);
+        select_u8(row.lo[c], &sc.cand_lo[c], &sc.take8);
     }
 }
 
@@ -212,7 +244,7 @@ fn row_scan<const REV: bool>(
     row: &mut RowMut<'_>,
     img: [&[u8]; 3],
     left: &[f64],
-    y: i32,
+    y: f64,
     factor: f64,
     lut: &[f64; 256],
 ) {
@@ -231,9 +263,9 @@ fn row_scan<const REV: bool>(
         let (x, xp) = if REV { (n - 1 - i, n - i) } else { (i, i - 1) };
         if changed {
             let (m, k, bar) = extend(phi, plo, [i0[x], i1[x], i2[x]]);
-            let dx = psx as i64 - x as i64;
-            let dy = psy as i64 - y as i64;
-            let cost = lut[bar as usize] + factor * (dx * dx + dy * dy) as f64;
+            let dx = psx - x as f64;
+            let dy = psy - y;
+            let cost = lut[bar as usize] + factor * (dx * dx + dy * dy);
             if cost < d[x] {
                 (d[x], sx[x], sy[x]) = (cost, psx, psy);
                 (h0[x], h1[x], h2[x]) = (m[0], m[1], m[2]);
@@ -259,7 +291,8 @@ fn row_scan<const REV: bool>(
 }
 
 impl MbdState {
-    fn row_mut(&mut self, y: usize) -> (RowMut<'_>, [&[u8]; 3], &mut Scratch) {
+    /// Row `y`'s state, colours, the scratch and [`MbdState::xs`].
+    fn row_mut(&mut self, y: usize) -> (RowMut<'_>, [&[u8]; 3], &mut Scratch, &[f64]) {
         let w = self.w;
         let r = y * w..(y + 1) * w;
         let [h0, h1, h2] = &mut self.hi;
@@ -275,6 +308,7 @@ impl MbdState {
             },
             [&i0[r.clone()], &i1[r.clone()], &i2[r]],
             &mut self.scratch,
+            &self.xs,
         )
     }
 
@@ -315,7 +349,7 @@ impl MbdState {
             hi: [h0, h1, h2],
             lo: [l0, l1, l2],
         };
-        offer_costs(&mut self.scratch, &nb, img, 0, p as i32, factor, lut);
+        offer_costs(&mut self.scratch, &nb, img, &self.xs, p as f64, factor, lut);
         take_offers(&mut self.scratch, &mut row, &nb);
     }
 
@@ -325,7 +359,7 @@ impl MbdState {
         if w < 2 {
             return;
         }
-        let (mut row, img, sc) = self.row_mut(y);
+        let (mut row, img, sc, xs) = self.row_mut(y);
         // Step 2: predecessor of `x` is `x − 1` (raster) or `x + 1` (inverse raster).
         let (pred, tgt) = if REV {
             (1..w, 0..w - 1)
@@ -351,9 +385,9 @@ impl MbdState {
             &img[1][tgt.clone()],
             &img[2][tgt.clone()],
         ];
-        offer_costs(sc, &nb, timg, tgt.start as i32, y as i32, factor, lut);
+        offer_costs(sc, &nb, timg, &xs[tgt.clone()], y as f64, factor, lut);
         sc.left[tgt.clone()].copy_from_slice(&sc.cost[..w - 1]);
-        row_scan::<REV>(&mut row, img, &sc.left, y as i32, factor, lut);
+        row_scan::<REV>(&mut row, img, &sc.left, y as f64, factor, lut);
     }
 
     /// One pass: raster (`REV = false`: rows top to bottom, pixels left to right, neighbours
@@ -388,6 +422,7 @@ pub fn fast_mbd(
     let row8 = || vec![0u8; w];
     let mut st = MbdState {
         w,
+        xs: (0..w).map(|x| x as f64).collect(),
         d: vec![INITIAL_DISTANCE; n],
         sx: vec![NO_SEED; n],
         sy: vec![NO_SEED; n],
@@ -399,7 +434,6 @@ pub fn fast_mbd(
             cand_lo: [row8(), row8(), row8()],
             bar: row8(),
             cost: vec![0.0; w],
-            take: vec![0; w],
             take8: row8(),
             left: vec![f64::INFINITY; w],
         },
@@ -408,8 +442,8 @@ pub fn fast_mbd(
         if x < w && y < h {
             let p = y * w + x;
             st.d[p] = 0.0;
-            st.sx[p] = x as i32;
-            st.sy[p] = y as i32;
+            st.sx[p] = x as f64;
+            st.sy[p] = y as f64;
         }
     }
     let mut lut = [0.0f64; 256];
