@@ -14,6 +14,9 @@ for the multi-threaded figures CPU seconds / threads). On a shared, oversubscrib
 load average is printed) wall-clock measures the scheduler as much as the code; the 2-thread
 speed-up is then also given from CPU time (work per box on 2 threads vs 1: parallel efficiency).
 Pass/fail uses the CPU-time figures where the wall-clock ones are distorted by load.
+The machine's own 2-core ceiling is measured too (two independent single-threaded processes
+at once): on a VM whose vCPUs share a host core it is below the 1.7× target, and the 2-thread
+code is then judged by the fraction of that ceiling it reaches.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -37,6 +41,33 @@ def best(fn, repeats: int) -> tuple[float, float]:
         bw = min(bw, time.perf_counter() - w0)
         bc = min(bc, time.process_time() - c0)
     return bw, bc
+
+
+def _solo_job(img: np.ndarray, boxes: np.ndarray, repeats: int, barrier: Any, out: Any) -> None:
+    """Best wall seconds of ``repeats`` single-threaded visibility runs, started at a barrier so
+    that both processes run at the same time (imports and warm-up done before)."""
+    from sempose.labels import visibility_maps
+
+    visibility_maps(img, boxes[:2], num_threads=1)
+    barrier.wait()
+    out.put(best(lambda: visibility_maps(img, boxes, num_threads=1), repeats)[0])
+
+
+def machine_ceiling(img: np.ndarray, boxes: np.ndarray, solo_wall: float) -> float:
+    """The speed-up this machine gives two fully independent copies of the 1-thread job (two
+    processes at once, no shared state): the ceiling any 2-thread code can reach here. On a VM
+    whose 2 vCPUs share a host core or memory bandwidth it is below 2."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    barrier, out = ctx.Barrier(2), ctx.Queue()
+    procs = [ctx.Process(target=_solo_job, args=(img, boxes, 10, barrier, out)) for _ in range(2)]
+    for p in procs:
+        p.start()
+    walls = [out.get(timeout=300) for _ in procs]
+    for p in procs:
+        p.join()
+    return 2.0 * solo_wall / max(walls)
 
 
 def make_split(root: Path, images: int) -> None:
@@ -69,13 +100,23 @@ def main() -> int:
         boxes = np.concatenate([xy, xy + 200.0], axis=1)
         img = images[0]
         visibility_maps(img, boxes[:2], num_threads=1)  # warm-up (pools, caches)
-        w1, c1 = best(lambda: visibility_maps(img, boxes, num_threads=1), 5)
-        w2, c2 = best(lambda: visibility_maps(img, boxes, num_threads=2), 5)
+        # 1 and 2 threads interleaved, so that a burst of load on a shared machine hits both.
+        w1 = c1 = w2 = c2 = np.inf
+        for _ in range(15):
+            bw, bc = best(lambda: visibility_maps(img, boxes, num_threads=1), 1)
+            w1, c1 = min(w1, bw), min(c1, bc)
+            bw, bc = best(lambda: visibility_maps(img, boxes, num_threads=2), 1)
+            w2, c2 = min(w2, bw), min(c2, bc)
         n = len(boxes)
         ms1_wall, ms1_cpu = w1 / n * 1e3, c1 / n * 1e3
         speed_wall = w1 / w2
         eff_cpu = c1 / c2 * 2.0  # = 2 when 2 threads do the same work per box as 1
         speed_cpu = min(eff_cpu, 2.0)
+        ceiling = machine_ceiling(img, boxes, w1)
+        print(
+            f"machine ceiling: two independent 1-thread processes run {ceiling:.2f}x the work of one "
+            f"(2.00x on two free cores); the 2-thread code reaches {speed_wall / ceiling:.0%} of it"
+        )
         print(
             f"visibility 200x200 box: 1 thread {ms1_wall:.3f} ms wall, {ms1_cpu:.3f} ms CPU per box; "
             f"2 threads {w2 / n * 1e3:.3f} ms wall per box -> speed-up {speed_wall:.2f}x wall, "
@@ -166,6 +207,16 @@ def main() -> int:
             "ratio": round(speed_wall / 1.7, 3),
             "target": ">= 1.0",
             "pass": speed_wall >= 1.7,
+        },
+        {
+            "name": "visibility 2-thread speed-up / machine ceiling",
+            "value": round(speed_wall / ceiling, 3),
+            "unit": "x",
+            "baseline": round(ceiling, 3),
+            "baseline_name": "2 independent 1-thread processes, same run",
+            "ratio": round(speed_wall / ceiling, 3),
+            "target": ">= 0.9 (report)",
+            "pass": speed_wall / ceiling >= 0.9,
         },
         {
             "name": "label assignment 640x480, 10 objects (CPU)",

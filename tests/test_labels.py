@@ -244,6 +244,10 @@ def test_box_outside_image_gets_nothing_and_bad_input() -> None:
         assign_targets(
             (64, 64), np.array([[1.0, 1, 30, 30]]), [0], R[:1], t[:1], np.eye(2), strategy="center"
         )
+    with pytest.raises(InvalidInputError, match="labels"):  # -1 is the 'negative' code
+        assign_targets((64, 64), np.array([[1.0, 1, 30, 30]]), [-1], R[:1], t[:1], K, strategy="center")
+    with pytest.raises(InvalidInputError, match="image_size"):  # not an OverflowError
+        assign_targets((-64, 64), np.array([[1.0, 1, 30, 30]]), [0], R[:1], t[:1], K, strategy="center")
     empty = assign_targets((64, 64), np.zeros((0, 4)), [], [], [], K, strategy="center")
     assert np.all(empty["gt_index"] == -1)
 
@@ -292,6 +296,20 @@ def test_batch_equals_single() -> None:
                 np.testing.assert_array_equal(batch[k][key], single[key])
     with pytest.raises(InvalidInputError, match="boxes"):
         assign_targets_batch(sizes, [scenes[0].boxes], [[0, 1]] * 3, Rs, ts, [K] * 3, strategy="center")
+    with pytest.raises(InvalidInputError, match=r"labels\[2\]"):
+        assign_targets_batch(
+            sizes, [s.boxes for s in scenes], [[0, 1], [0, 1], [0, -3]], Rs, ts, [K] * 3, strategy="center"
+        )
+    with pytest.raises(InvalidInputError, match=r"image_sizes\[0\]"):
+        assign_targets_batch(
+            [(0, 64)] + list(sizes[1:]),
+            [s.boxes for s in scenes],
+            [[0, 1]] * 3,
+            Rs,
+            ts,
+            [K] * 3,
+            strategy="center",
+        )
     with pytest.raises(InvalidInputError, match=r"images\[1\]"):
         bad = [s.boxes.copy() for s in scenes]
         bad[1][0, 0] = np.nan

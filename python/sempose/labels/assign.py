@@ -84,6 +84,26 @@ def _as_maps(
     return out
 
 
+def _image_size(size: Sequence[int], name: str) -> tuple[int, int]:
+    """``(H, W)`` as positive ints, or an error naming the argument (not an OverflowError)."""
+    try:
+        h, w = (int(v) for v in size)
+    except (TypeError, ValueError) as e:
+        raise InvalidInputError(f"{name}: expected (H, W), got {size!r}") from e
+    if h <= 0 or w <= 0:
+        raise InvalidInputError(f"{name}: height and width must be positive, got ({h}, {w})")
+    return h, w
+
+
+def _labels(labels: npt.ArrayLike, name: str) -> npt.NDArray[np.int64]:
+    """Class indices as contiguous int64 ``(G,)``; negative values are an error (−1 means
+    'negative point' in the outputs, so it cannot be a GT class)."""
+    lab = np.ascontiguousarray(np.asarray(labels, dtype=np.int64).reshape(-1))
+    if lab.size and int(lab.min()) < 0:
+        raise InvalidInputError(f"{name}: class indices must be >= 0, got {int(lab.min())}")
+    return lab
+
+
 def assign_targets(
     image_size: tuple[int, int],
     boxes: npt.ArrayLike,
@@ -121,10 +141,10 @@ def assign_targets(
     """
     if strategy not in STRATEGIES:
         raise InvalidInputError(f"strategy: expected one of {STRATEGIES}, got {strategy!r}")
-    h, w = (int(v) for v in image_size)
+    h, w = _image_size(image_size, "image_size")
     b = np.ascontiguousarray(np.asarray(boxes, dtype=np.float64).reshape(-1, 4))
     g = len(b)
-    lab = np.ascontiguousarray(np.asarray(labels, dtype=np.int64).reshape(-1))
+    lab = _labels(labels, "labels")
     Rm = np.ascontiguousarray(np.asarray(R, dtype=np.float64).reshape(-1, 3, 3) if g else np.zeros((0, 3, 3)))
     tm = np.ascontiguousarray(np.asarray(t, dtype=np.float64).reshape(-1, 3) if g else np.zeros((0, 3)))
     Km = np.ascontiguousarray(np.asarray(K, dtype=np.float64))
@@ -198,7 +218,7 @@ def assign_targets_batch(
     for name, v in (("boxes", boxes), ("labels", labels), ("R", R), ("t", t), ("K", K)):
         if len(v) != n:
             raise InvalidInputError(f"{name}: expected one entry per image ({n}), got {len(v)}")
-    hw = [(int(a), int(b)) for a, b in image_sizes]
+    hw = [_image_size(s, f"image_sizes[{i}]") for i, s in enumerate(image_sizes)]
     bxs = [np.ascontiguousarray(np.asarray(b, dtype=np.float64).reshape(-1, 4)) for b in boxes]
     ranges = list(regress_ranges) if regress_ranges is not None else None
     if ranges is None:
@@ -233,7 +253,7 @@ def assign_targets_batch(
         [h for h, _ in hw],
         [w for _, w in hw],
         bxs,
-        [np.ascontiguousarray(np.asarray(x, dtype=np.int64).reshape(-1)) for x in labels],
+        [_labels(x, f"labels[{i}]") for i, x in enumerate(labels)],
         [
             np.ascontiguousarray(np.asarray(x, dtype=np.float64).reshape(k, 3, 3))
             for x, k in zip(R, g, strict=True)
