@@ -227,6 +227,20 @@ def test_cli_synth_writes_a_dataset_and_rejects_bad_arguments(tmp_path, capsys):
     assert cli_main(["synth", "--out", str(tmp_path / "e"), "--objects", "9"]) == 2
     assert "objects" in capsys.readouterr().err
     assert cli_main(["synth", "--out", str(tmp_path / "f"), "--backgrounds", str(tmp_path / "none")]) == 2
+    # object subset, tabletop poses and a depth range from the command line
+    args = ["synth", "--out", str(tmp_path / "g"), "--train-images", "0", "--test-images", "3"]
+    args += ["--workers", "1", "--width", "160", "--height", "120", "--no-progress"]
+    args += ["--object-ids", "2,6-7", "--rotations", "tabletop", "--depth", "500-700"]
+    assert cli_main(args) == 0
+    ds = BopDataset(tmp_path / "g")
+    assert sorted(ds.models_info) == [2, 6, 7]
+    split = ds.split("test")
+    tz = np.concatenate([split.gt_arrays(s, i)["t"][:, 2] for s, i in split.image_ids])
+    assert tz.min() >= 500 and tz.max() <= 700
+    with pytest.raises(SystemExit) as exc:  # argparse usage error
+        cli_main(["synth", "--out", str(tmp_path / "h"), "--depth", "700-500"])
+    assert exc.value.code == 2
+    assert "--depth" in capsys.readouterr().err
 
 
 def test_tabletop_rotations_rest_on_a_plane_seen_from_the_elevation_range():

@@ -17,31 +17,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-
-def _range(text: str) -> tuple[int, int]:
-    try:
-        parts = [int(p) for p in text.replace(":", "-").split("-")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected N or MIN-MAX, got {text!r}") from None
-    if len(parts) == 1:
-        return parts[0], parts[0]
-    if len(parts) != 2:
-        raise argparse.ArgumentTypeError(f"expected N or MIN-MAX, got {text!r}")
-    return parts[0], parts[1]
-
-
-def _objects(text: str) -> tuple[int, ...]:
-    """``1,2,6`` / ``1-8`` / a mix: obj_ids of the synthetic set."""
-    ids: list[int] = []
-    try:
-        for part in text.split(","):
-            lo, _, hi = part.partition("-")
-            ids.extend(range(int(lo), int(hi or lo) + 1))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected ids like 1,2,6-8, got {text!r}") from None
-    if not ids or len(set(ids)) != len(ids) or not all(1 <= i <= 8 for i in ids):
-        raise argparse.ArgumentTypeError(f"expected distinct ids in 1..8, got {text!r}")
-    return tuple(ids)
+from sempose.commands._args import float_range, int_range, object_ids
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -55,12 +31,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--test-images", type=int, default=d.test_images, help=f"({d.test_images})")
     parser.add_argument("--seed", type=int, default=d.seed, help="dataset seed (0)")
     parser.add_argument(
-        "--objects", type=_objects, default=d.objects, metavar="IDS",
+        "--objects", type=object_ids, default=d.objects, metavar="IDS",
         help=f"obj_ids of the synthetic set, e.g. 1,2,6-8 ({','.join(map(str, DEMO_OBJECTS))})",
     )  # fmt: skip
     parser.add_argument(
-        "--objects-per-image", type=_range, default=d.objects_per_image, metavar="MIN-MAX",
+        "--objects-per-image", type=int_range, default=d.objects_per_image, metavar="MIN-MAX",
         help=f"objects per image ({d.objects_per_image[0]}-{d.objects_per_image[1]})",
+    )  # fmt: skip
+    parser.add_argument(
+        "--depth", type=float_range, default=d.depth_mm, metavar="MIN-MAX",
+        help=f"object distances from the camera, mm ({d.depth_mm[0]:g}-{d.depth_mm[1]:g})",
+    )  # fmt: skip
+    parser.add_argument(
+        "--rotations", choices=("uniform", "tabletop"), default=d.rotations,
+        help=f"object orientations of the dataset ({d.rotations})",
     )  # fmt: skip
     parser.add_argument(
         "--workers", type=int, default=None, help="generation/preprocessing workers (all cores)"
@@ -87,6 +71,8 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         objects=args.objects,
         objects_per_image=args.objects_per_image,
+        depth_mm=args.depth,
+        rotations=args.rotations,
         workers=args.workers,
         overrides=list(args.overrides),
         retrain=args.retrain,

@@ -5,19 +5,8 @@ from __future__ import annotations
 import argparse
 import os
 
+from sempose.commands._args import float_range, int_range, object_ids
 from sempose.errors import InvalidInputError
-
-
-def _range(text: str) -> tuple[int, int]:
-    try:
-        parts = [int(p) for p in text.replace(":", "-").split("-")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected N or MIN-MAX, got {text!r}") from None
-    if len(parts) == 1:
-        return parts[0], parts[0]
-    if len(parts) != 2:
-        raise argparse.ArgumentTypeError(f"expected N or MIN-MAX, got {text!r}")
-    return parts[0], parts[1]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -32,13 +21,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--objects", type=int, default=8, help="number of objects of the set, 1-8 (default 8)"
     )
+    parser.add_argument(
+        "--object-ids", type=object_ids, default=None, metavar="IDS",
+        help="exactly these obj_ids of the set, e.g. 1,2,6-8 (overrides --objects)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--rotations", choices=("uniform", "tabletop"), default="uniform",
+        help="object orientations: uniform over SO(3), or tabletop (resting in a stable pose on a "
+        "plane seen from above, random yaw) (default uniform)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--depth", type=float_range, default=None, metavar="MIN-MAX",
+        help="range of the object distances from the camera, mm (default 400-1600)",
+    )  # fmt: skip
     parser.add_argument("--workers", type=int, default=min(4, os.cpu_count() or 1), help="worker processes")
     parser.add_argument(
         "--images-per-scene", type=int, default=500, help="images per scene folder (default 500)"
     )
     parser.add_argument(
         "--objects-per-image",
-        type=_range,
+        type=int_range,
         default=(3, 10),
         metavar="MIN-MAX",
         help="objects per image (default 3-10)",
@@ -84,12 +86,15 @@ def run(args: argparse.Namespace) -> int:
         noise_sigma=args.noise,
         blur_prob=args.blur,
         backgrounds=args.backgrounds,
+        rotations=args.rotations,
+        **({"min_depth": args.depth[0], "max_depth": args.depth[1]} if args.depth else {}),
     )
     cfg = SynthConfig(
         train_images=args.train_images,
         test_images=args.test_images,
         seed=args.seed,
         num_objects=args.objects,
+        object_ids=args.object_ids,
         images_per_scene=args.images_per_scene,
         workers=args.workers,
         train_split=args.train_split,
