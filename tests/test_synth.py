@@ -284,6 +284,15 @@ def test_tabletop_rotations_rest_on_a_plane_seen_from_the_elevation_range():
         yaws.append(Rotation.from_matrix(R[0]).as_rotvec())
     # the yaw is not constant
     assert np.ptp(np.array(yaws), axis=0).max() > 1.0
+    # most_probable(n): the n largest probabilities, renormalised, with their rotations
+    sp = poses[1]
+    top = sp.most_probable(2)
+    order = np.argsort(-sp.probabilities, kind="stable")[:2]
+    np.testing.assert_allclose(top.probabilities, sp.probabilities[order] / sp.probabilities[order].sum())
+    np.testing.assert_array_equal(top.rotations, sp.rotations[order])
+    assert sp.most_probable(None) is sp and sp.most_probable(99) is sp
+    with pytest.raises(Exception, match="rest_poses"):
+        SceneConfig(rest_poses=0).check()
 
 
 def test_tabletop_dataset_and_object_subset(tmp_path):

@@ -148,6 +148,7 @@ class DemoConfig:
     objects_per_image: tuple[int, int] = (3, 6)
     depth_mm: tuple[float, float] = (500.0, 1200.0)
     rotations: str = "tabletop"
+    rest_poses: int | None = None
     workers: int | None = None
     val_points: int = 6
     probe_steps: int = 12
@@ -225,6 +226,7 @@ def synth_settings(cfg: DemoConfig) -> dict[str, Any]:
         "objects_per_image": list(cfg.objects_per_image),
         "depth_mm": list(cfg.depth_mm),
         "rotations": cfg.rotations,
+        "rest_poses": cfg.rest_poses,
         "width": DEMO_WIDTH,
         "height": DEMO_HEIGHT,
         "K": list(DEMO_K),
@@ -268,6 +270,7 @@ def make_data(cfg: DemoConfig, root: Path, workers: int) -> dict[str, Any]:
             min_depth=cfg.depth_mm[0],
             max_depth=cfg.depth_mm[1],
             rotations=cfg.rotations,
+            rest_poses=cfg.rest_poses,
         ),
     )
     _log(f"data: generating {cfg.train_images} training + {cfg.test_images} test images into {root}")

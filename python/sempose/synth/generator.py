@@ -225,7 +225,9 @@ def generate(
     meshes = [mesh_arrays(o.mesh) for o in objects]
     radii = [float(np.linalg.norm(np.asarray(o.mesh.vertices), axis=1).max()) for o in objects]
     obj_ids = [o.obj_id for o in objects]
-    poses = [stable_poses(o.mesh) for o in objects] if cfg.scene.rotations == "tabletop" else None
+    poses = None
+    if cfg.scene.rotations == "tabletop":
+        poses = [stable_poses(o.mesh).most_probable(cfg.scene.rest_poses) for o in objects]
     init_args = (str(root), cfg, meshes, obj_ids, radii, True, poses)
     tasks = _tasks(cfg)
 

@@ -98,6 +98,9 @@ class SceneConfig:
     elevation_deg: tuple[float, float] = (30.0, 80.0)
     roll_deg: float = 10.0
     tilt_deg: float = 5.0
+    #: ``tabletop``: keep only this many of each object's most probable rest poses
+    #: (probabilities renormalised); ``None`` keeps all.
+    rest_poses: int | None = None
 
     def check(self) -> None:
         if not 1 <= self.min_objects <= self.max_objects:
@@ -120,6 +123,8 @@ class SceneConfig:
                 f"tabletop: need 0 < elevation min <= max <= 90 and roll, tilt >= 0, got "
                 f"elevation {self.elevation_deg}, roll {self.roll_deg}, tilt {self.tilt_deg}"
             )
+        if self.rest_poses is not None and self.rest_poses < 1:
+            raise InvalidInputError(f"rest_poses: must be >= 1 or None, got {self.rest_poses}")
         if self.noise_sigma < 0 or not 0 <= self.blur_prob <= 1:
             raise InvalidInputError(
                 f"noise: need noise_sigma >= 0 and blur_prob in [0, 1], got "
@@ -216,6 +221,14 @@ class StablePoses:
 
     rotations: F64
     probabilities: F64
+
+    def most_probable(self, n: int | None) -> StablePoses:
+        """The ``n`` most probable rest poses (renormalised); all when ``n`` is ``None``."""
+        if n is None or n >= len(self.probabilities):
+            return self
+        keep = np.argsort(-self.probabilities, kind="stable")[:n]
+        p = self.probabilities[keep]
+        return StablePoses(self.rotations[keep], p / p.sum())
 
 
 def stable_poses(mesh: Any) -> StablePoses:
