@@ -230,7 +230,7 @@ def test_cli_synth_writes_a_dataset_and_rejects_bad_arguments(tmp_path, capsys):
     # object subset, tabletop poses and a depth range from the command line
     args = ["synth", "--out", str(tmp_path / "g"), "--train-images", "0", "--test-images", "3"]
     args += ["--workers", "1", "--width", "160", "--height", "120", "--no-progress"]
-    args += ["--object-ids", "2,6-7", "--rotations", "tabletop", "--depth", "500-700"]
+    args += ["--object-ids", "2,6-7", "--rotations", "tabletop", "--rest-poses", "1", "--depth", "500-700"]
     assert cli_main(args) == 0
     ds = BopDataset(tmp_path / "g")
     assert sorted(ds.models_info) == [2, 6, 7]

@@ -47,6 +47,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"object orientations of the dataset ({d.rotations})",
     )  # fmt: skip
     parser.add_argument(
+        "--rest-poses", type=int, default=d.rest_poses, metavar="N",
+        help=f"tabletop: each object's N most probable rest poses ({d.rest_poses or 'all'})",
+    )  # fmt: skip
+    parser.add_argument(
         "--workers", type=int, default=None, help="generation/preprocessing workers (all cores)"
     )
     parser.add_argument(
@@ -73,6 +77,7 @@ def run(args: argparse.Namespace) -> int:
         objects_per_image=args.objects_per_image,
         depth_mm=args.depth,
         rotations=args.rotations,
+        rest_poses=args.rest_poses,
         workers=args.workers,
         overrides=list(args.overrides),
         retrain=args.retrain,

@@ -31,6 +31,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "plane seen from above, random yaw) (default uniform)",
     )  # fmt: skip
     parser.add_argument(
+        "--rest-poses", type=int, default=None, metavar="N",
+        help="tabletop: keep each object's N most probable rest poses (default: all)",
+    )  # fmt: skip
+    parser.add_argument(
         "--depth", type=float_range, default=None, metavar="MIN-MAX",
         help="range of the object distances from the camera, mm (default 400-1600)",
     )  # fmt: skip
@@ -87,6 +91,7 @@ def run(args: argparse.Namespace) -> int:
         blur_prob=args.blur,
         backgrounds=args.backgrounds,
         rotations=args.rotations,
+        rest_poses=args.rest_poses,
         **({"min_depth": args.depth[0], "max_depth": args.depth[1]} if args.depth else {}),
     )
     cfg = SynthConfig(
