@@ -49,23 +49,33 @@ from sempose.errors import ConfigError, InvalidInputError
 from sempose.report import DEMO_TARGETS, atomic_write, results_table, target_checks, text_table
 from sempose.report import write_report as write_run_report
 
-#: The demo's synthetic camera: YCB-V's intrinsics at half resolution (the network input size,
-#: so no resize is needed anywhere).
+#: The demo's synthetic camera: YCB-V's intrinsics at half resolution.
 DEMO_WIDTH, DEMO_HEIGHT = 320, 240
 DEMO_K = (1066.778 / 2, 1067.487 / 2, 312.9869 / 2, 241.3109 / 2)
+#: The network input: the images at half resolution again. On 2 CPU cores a step at 160x120
+#: costs about half of one at 320x240 (the heads' per-level work keeps it from a quarter), and
+#: in the minutes of the demo twice the steps beat the finer image (measured: runs at 160x120,
+#: 224x168 and 320x240 of equal wall time; see the README).
+DEMO_INPUT = (160, 120)
 
 #: Training config of the demo (a :class:`sempose.train.config.TrainConfig` mapping; the same
 #: shape as ``configs/synth-cpu.yaml``). ``data.root``, ``schedule.iterations``,
 #: ``schedule.val_every`` and ``schedule.time_limit_min`` are filled in by the demo. The
 #: augmentation is light (colour only, no dropout or geometry): the test split comes from the same
 #: generator, and a schedule of a few hundred steps has no time to profit from harder samples.
+#: The rotation loss takes the minimum over each object's symmetries (models_info), so that the
+#: can and the crate are not pulled towards the mean of their equivalent poses, and is the chordal
+#: distance ‖R̂ − R‖_F/√2 rather than the geodesic angle: its gradient vanishes smoothly where the
+#: angle's is largest and least consistent (errors near 180°, where a network from scratch starts),
+#: and in equal-time runs the rotation of the asymmetric objects only began to learn with it.
 TRAIN_CONFIG: dict[str, Any] = {
     "model": "sempose-r18-cpu",
     # score threshold 0.01: BOP matching keeps the best-scored estimates per (image, object) anyway,
     # and an early, under-confident network must not lose its detections to the threshold
     "model_overrides": {
-        "objects": [1, 2, 3, 4, 5],
-        "input_size": [DEMO_WIDTH, DEMO_HEIGHT],
+        "objects": [1, 2, 6, 7, 8],
+        "input_size": list(DEMO_INPUT),
+        "loss": {"symmetric_rotation": True, "rotation_loss": "chordal"},
         "postprocess": {"score_thresh": 0.01},
     },
     "data": {
@@ -130,7 +140,8 @@ class DemoConfig:
     ``data_root``: dataset folder (default ``<out>/data``). ``train_images`` / ``test_images``,
     ``seed``, ``objects`` (obj_ids of the set, or ``N`` for ids 1..N; default
     :data:`DEMO_OBJECTS`), ``objects_per_image`` (min, max), ``depth_mm`` (range of the
-    object distances): the synthetic dataset.
+    object distances), ``rotations`` (``"tabletop"`` or ``"uniform"``) and ``rest_poses``
+    (tabletop: each object's most probable rest poses kept; ``None``: all): the synthetic dataset.
     ``workers``: processes/threads for generation and preprocessing (default: all cores).
     ``val_points``: validations during training (learning-curve points). ``probe_steps``: steps
     of the timing run. ``max_steps``: an upper bound on the planned steps (quick checks, tests).
@@ -145,10 +156,10 @@ class DemoConfig:
     test_images: int = 100
     seed: int = 0
     objects: int | Sequence[int] = DEMO_OBJECTS
-    objects_per_image: tuple[int, int] = (3, 6)
-    depth_mm: tuple[float, float] = (500.0, 1200.0)
+    objects_per_image: tuple[int, int] = (2, 5)
+    depth_mm: tuple[float, float] = (400.0, 900.0)
     rotations: str = "tabletop"
-    rest_poses: int | None = None
+    rest_poses: int | None = 1
     workers: int | None = None
     val_points: int = 6
     probe_steps: int = 12
@@ -589,8 +600,14 @@ def run_demo(cfg: DemoConfig | None = None) -> DemoResult:
         "budget": f"{cfg.minutes:g} min",
         "dataset": f"{root} ({cfg.train_images} train_pbr + {cfg.test_images} test images, "
         f"objects {','.join(map(str, object_ids(cfg.objects)))}, "
-        f"{cfg.objects_per_image[0]}-{cfg.objects_per_image[1]} per image, {cfg.rotations} poses, "
-        f"{DEMO_WIDTH}x{DEMO_HEIGHT}, seed {cfg.seed})",
+        f"{cfg.objects_per_image[0]}-{cfg.objects_per_image[1]} per image at "
+        f"{cfg.depth_mm[0]:g}-{cfg.depth_mm[1]:g} mm, {cfg.rotations} poses"
+        + (
+            f" ({cfg.rest_poses} rest pose{'s' if cfg.rest_poses > 1 else ''} per object)"
+            if cfg.rotations == "tabletop" and cfg.rest_poses
+            else ""
+        )
+        + f", {DEMO_WIDTH}x{DEMO_HEIGHT}, seed {cfg.seed})",
         "model": f"{tinfo['base']['model']} (input {tinfo['base']['model_overrides'].get('input_size')})",
         "training": f"{tinfo.get('step', '?')} steps of batch {tinfo['base']['schedule']['batch_size']} "
         f"(timing-run estimate {tinfo['iterations']}) in {tinfo.get('minutes_done', float('nan')):.1f} min, "
@@ -640,6 +657,7 @@ def _torch_threads() -> int:
 
 __all__ = [
     "DEMO_HEIGHT",
+    "DEMO_INPUT",
     "DEMO_K",
     "DEMO_WIDTH",
     "TRAIN_CONFIG",

@@ -41,3 +41,16 @@ def object_ids(text: str) -> tuple[int, ...]:
     if not ids or len(set(ids)) != len(ids) or not all(1 <= i <= 8 for i in ids):
         raise argparse.ArgumentTypeError(f"expected distinct ids in 1..8, got {text!r}")
     return tuple(ids)
+
+
+def count_or_all(text: str) -> int | None:
+    """A positive count, or ``0`` / ``all`` for no limit (``None``)."""
+    if text.strip().lower() in ("0", "all"):
+        return None
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a count or 'all', got {text!r}") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"expected a count >= 1, 0 or 'all', got {text!r}")
+    return n

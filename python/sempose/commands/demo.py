@@ -17,7 +17,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from sempose.commands._args import float_range, int_range, object_ids
+from sempose.commands._args import count_or_all, float_range, int_range, object_ids
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -47,8 +47,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"object orientations of the dataset ({d.rotations})",
     )  # fmt: skip
     parser.add_argument(
-        "--rest-poses", type=int, default=d.rest_poses, metavar="N",
-        help=f"tabletop: each object's N most probable rest poses ({d.rest_poses or 'all'})",
+        "--rest-poses", type=count_or_all, default=d.rest_poses, metavar="N",
+        help=f"tabletop: each object's N most probable rest poses, 0 or all: all ({d.rest_poses or 'all'})",
     )  # fmt: skip
     parser.add_argument(
         "--workers", type=int, default=None, help="generation/preprocessing workers (all cores)"

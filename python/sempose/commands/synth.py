@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 
-from sempose.commands._args import float_range, int_range, object_ids
+from sempose.commands._args import count_or_all, float_range, int_range, object_ids
 from sempose.errors import InvalidInputError
 
 
@@ -31,8 +31,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "plane seen from above, random yaw) (default uniform)",
     )  # fmt: skip
     parser.add_argument(
-        "--rest-poses", type=int, default=None, metavar="N",
-        help="tabletop: keep each object's N most probable rest poses (default: all)",
+        "--rest-poses", type=count_or_all, default=None, metavar="N",
+        help="tabletop: keep each object's N most probable rest poses (0 or all: all; default all)",
     )  # fmt: skip
     parser.add_argument(
         "--depth", type=float_range, default=None, metavar="MIN-MAX",
