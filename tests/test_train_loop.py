@@ -121,5 +121,7 @@ def test_best_checkpoint_follows_validation_metric(tmp_path) -> None:
     tr.fit()
     val = _records(tmp_path, "val")
     assert [v["step"] for v in val] == [2, 4, 6]
+    minutes = [v["elapsed_min"] for v in val]  # wall time of the learning curve
+    assert minutes == sorted(minutes) and 0 <= minutes[0] < 5
     best = ckpt_io.load(tmp_path / "best.pt")
     assert best["step"] == 4 and best["best_metric"] == 0.5

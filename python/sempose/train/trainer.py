@@ -241,6 +241,7 @@ class Trainer:
         self.model_config = dict(model_config or {})
         self.extra = dict(extra or {})
         self.out_dir = Path(out_dir)
+        self._fit_start: float | None = None
         self.dist = current_dist()
         sc = cfg.schedule
         self.device = resolve_device(sc.device, self.dist.local_rank)
@@ -450,7 +451,10 @@ class Trainer:
             with torch.no_grad():  # validation runs in float32 (exact decoding)
                 metrics = dict(self.validate_fn(self.model, self.step))
             self.model.train(was_training)
-            self._log({"kind": "val", "step": self.step, "epoch": self.epoch, **metrics})
+            rec: dict[str, Any] = {"kind": "val", "step": self.step, "epoch": self.epoch}
+            if self._fit_start is not None:  # wall minutes since this fit() began (a learning curve in time)
+                rec["elapsed_min"] = round((time.time() - self._fit_start) / 60.0, 3)
+            self._log({**rec, **metrics})
             key = self.cfg.data.val.metric
             value = metrics.get(key)
             if isinstance(value, int | float) and math.isfinite(value):
@@ -485,6 +489,7 @@ class Trainer:
         window: dict[str, list[float]] = {}
         status = "finished"
         t_start = time.time()
+        self._fit_start = t_start
         t_log = time.time()
         imgs_since_log = 0
         self.model.train()
