@@ -97,7 +97,7 @@ def main() -> int:
     from sempose.data.dataset import BopTrainDataset, ResumableSampler, collate
     from sempose.model import build_model
     from sempose.train.config import load_config
-    from sempose.train.run import load_model_config
+    from sempose.train.run import load_model_config, loss_symmetries
     from sempose.train.trainer import sempose_step
 
     cfg = load_config(ROOT / "configs" / "synth-cpu.yaml", ["data.root=unused", *args.overrides])
@@ -124,6 +124,10 @@ def main() -> int:
         cfg.data.augment,
         mcfg.assigner,
         assign_kwargs={"num_threads": 1, "focal_ref": float(mcfg.coder.focal_ref)},
+        # as sempose train builds it: the symmetry targets when the loss needs them
+        symmetries=loss_symmetries(BopDataset(data_root), mcfg.objects)
+        if mcfg.loss.symmetric_rotation
+        else None,
     )
     sampler = ResumableSampler([len(ds)], seed=0)
     keys = [k for _, k in zip(range(args.samples), _cycle(sampler), strict=False)]
