@@ -123,7 +123,7 @@ def main() -> int:
         mcfg.input_size,
         cfg.data.augment,
         mcfg.assigner,
-        assign_kwargs={"num_threads": 1, "focal_ref": float(mcfg.coder.focal_ref)},
+        assign_kwargs={"num_threads": 1, **mcfg.assign_kwargs()},
         # as sempose train builds it: the symmetry targets when the loss needs them
         symmetries=loss_symmetries(BopDataset(data_root), mcfg.objects)
         if mcfg.loss.symmetric_rotation

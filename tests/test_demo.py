@@ -106,6 +106,23 @@ def test_demo_rerun_reuses_everything(demo_run, capsys):
     assert after == stamps
 
 
+def test_demo_retrains_when_the_data_settings_change(demo_run, capsys):
+    """New generator settings regenerate the data under the same root; the model of the old data
+    must then be trained again, not resumed or reused (runs after the reuse test: it changes the run)."""
+    import dataclasses
+
+    out, _ = demo_run
+    ckpt = out / "train" / "latest.pt"
+    before = ckpt.stat().st_mtime_ns
+    cfg = dataclasses.replace(tiny_config(out), depth_mm=(500.0, 800.0))
+    res = run_demo(cfg)
+    err = capsys.readouterr().err
+    assert "regenerating" in err and "train: settings changed, training again" in err
+    assert ckpt.stat().st_mtime_ns != before
+    plan = json.loads((out / "train" / "plan.json").read_text())
+    assert plan["data"]["depth_mm"] == [500.0, 800.0] and res.metrics["counts"]["targets"] > 0
+
+
 def test_plan_steps_fills_the_budget():
     p = plan_steps(600.0, step_s=1.5, val_s=20.0, val_points=5, ckpt_every=100)
     # 0.97 x 600 s - 5 x 20 s of validation = 482 s at 1.502 s per step

@@ -233,3 +233,73 @@ def test_info_prints_parameter_counts_per_part(capsys):
     info = json.loads(capsys.readouterr().out)
     assert info["ablations"] == ["B0"] and info["neck"].startswith("fpn")
     assert cli_main(["info", "--config", "nope"]) == 2
+
+
+def test_backbone_width_scales_every_stage():
+    """``backbone.width``: 1.0 is torchvision's network (same parameter shapes); 0.5 halves every
+    stage's channels (about a quarter of the parameters); pretrained weights need 1.0."""
+    import torchvision
+
+    ref = torchvision.models.resnet18(weights=None)
+    full = ResNetBackbone(BackboneConfig(name="resnet18"))
+    ref_shapes = {k: v.shape for k, v in ref.state_dict().items() if not k.startswith("fc.")}
+    rename = {"stem.0.": "conv1.", "stem.1.": "bn1."}
+    full_shapes = {}
+    for k, v in full.state_dict().items():
+        for a, b in rename.items():
+            k = k.replace(a, b)
+        full_shapes[k] = v.shape
+    assert full_shapes == ref_shapes
+    half = ResNetBackbone(BackboneConfig(name="resnet18", width=0.5))
+    assert half.out_channels == (64, 128, 256)
+    feats = half(torch.rand(2, 3, 70, 90))
+    assert [tuple(f.shape) for f in feats] == [(2, 64, 9, 12), (2, 128, 5, 6), (2, 256, 3, 3)]
+    n_full = sum(p.numel() for p in full.parameters())
+    n_half = sum(p.numel() for p in half.parameters())
+    assert 0.2 < n_half / n_full < 0.3
+    r50 = ResNetBackbone(BackboneConfig(name="resnet50", width=0.25))
+    assert r50.out_channels == (128, 256, 512)
+    assert [f.shape[1] for f in r50(torch.rand(1, 3, 64, 64))] == [128, 256, 512]
+    model = build_model(
+        "sempose-r18-cpu", backbone={"width": 0.5}, neck={"channels": 16}, head={"gn_groups": 4}
+    )
+    out = model(torch.rand(1, 3, 64, 80))
+    assert out["cls_logits"].shape[0] == 1
+    with pytest.raises(ConfigError, match="backbone.width"):
+        load_config("sempose-r18-cpu", {"backbone": {"width": 0.5, "weights": "IMAGENET1K_V1"}})
+    with pytest.raises(ConfigError, match="backbone.width"):
+        load_config("sempose-r18-cpu", {"backbone": {"width": 0.0}})
+
+
+@pytest.mark.parametrize("levels", [3, 4])
+def test_fewer_levels_match_the_assigner(levels):
+    """``neck.levels``: the network's points are the assigner's points for the config's strides
+    and ranges (the loss checks anchors, so training works end to end), and an object too large
+    for the lower levels lands on the open-ended top level."""
+    from sempose.labels import assign_targets
+    from sempose.labels.assign import DEFAULT_REGRESS_RANGES
+    from sempose.model.config import REGRESS_RANGES
+
+    assert REGRESS_RANGES == DEFAULT_REGRESS_RANGES
+    small = {"neck": {"channels": 16, "levels": levels}, "head": {"gn_groups": 4}}
+    cfg = load_config("sempose-r18-cpu", small)
+    assert cfg.strides == (8, 16, 32, 64, 128)[:levels]
+    assert cfg.regress_ranges[-1][1] == math.inf and cfg.regress_ranges[:-1] == REGRESS_RANGES[: levels - 1]
+    model = SEMPose(cfg)
+    Hb, Wb = 300, 400
+    out = model(torch.rand(2, 3, Hb, Wb))
+    assert len(out["level_sizes"]) == levels
+    Kb = np.array([[500.0, 0, 200.0], [0, 500.0, 150.0], [0, 0, 1]])
+    boxes = np.array([[10.0, 10.0, 50.0, 40.0], [20.0, 20.0, 390.0, 290.0]])  # small, and one > 256 px
+    tg = assign_targets(
+        (Hb, Wb), boxes, np.array([0, 1]), np.stack([np.eye(3)] * 2),
+        np.array([[0, 0, 600.0], [0, 0, 700.0]]), Kb, strategy="center", **cfg.assign_kwargs(),
+    )  # fmt: skip
+    np.testing.assert_allclose(tg["anchors"], out["anchors"].numpy())
+    big = tg["gt_index"] == 1
+    assert float(cfg.strides[-1]) in set(tg["strides"][big].tolist())  # beyond the last closed range
+    tgt = {k: torch.as_tensor(v) for k, v in tg.items()}
+    losses = model.compute_loss(out, [tgt, tgt], torch.tensor(Kb, dtype=torch.float32).expand(2, 3, 3))
+    assert torch.isfinite(losses["loss"])
+    with pytest.raises(ConfigError, match="neck.levels"):
+        load_config("sempose-r18-cpu", {"neck": {"levels": 6}})

@@ -313,3 +313,29 @@ def test_tabletop_dataset_and_object_subset(tmp_path):
         SynthConfig(object_ids=(2, 2)).check()
     with pytest.raises(Exception, match="rotations"):
         SceneConfig(rotations="upside-down").check()
+
+
+def test_border_margin_keeps_projected_objects_inside_the_image():
+    """``border_margin = m``: every projected centre is at least ``m · f · r / z`` px from the
+    border (or at the image centre line where the image is too small); 0 keeps the old draws."""
+    from sempose.synth.scenes import sample_poses
+
+    camera = CameraSpec(320, 240, 533.0, 533.0, 160.0, 120.0)
+    radii = np.array([70.0, 95.0, 116.0, 60.0])
+    for margin in (0.0, 1.0):
+        cfg = SceneConfig(min_depth=400.0, max_depth=900.0, spread=0.3, border_margin=margin)
+        rng = np.random.default_rng(3)
+        near_border = 0
+        for _ in range(30):
+            _, t = sample_poses(rng, radii, camera, cfg)
+            uv = (camera.K @ t.T).T
+            uv = uv[:, :2] / uv[:, 2:]
+            need = margin * 533.0 * radii / t[:, 2]
+            room = np.minimum.reduce([uv[:, 0], 320 - uv[:, 0], uv[:, 1], 240 - uv[:, 1]])
+            centred = (np.abs(uv[:, 0] - 160) < 1e-6) | (np.abs(uv[:, 1] - 120) < 1e-6)
+            assert np.all((room >= need - 1e-6) | centred)
+            near_border += int(np.sum((room < 533.0 * radii / t[:, 2] - 1e-3) & ~centred))
+        # without a margin, objects do get closer to the border than their projected radius
+        assert (near_border > 0) == (margin == 0.0)
+    with pytest.raises(Exception, match="border_margin"):
+        SceneConfig(border_margin=-1.0).check()

@@ -125,3 +125,19 @@ def test_best_checkpoint_follows_validation_metric(tmp_path) -> None:
     assert minutes == sorted(minutes) and 0 <= minutes[0] < 5
     best = ckpt_io.load(tmp_path / "best.pt")
     assert best["step"] == 4 and best["best_metric"] == 0.5
+
+
+def test_amp_resolution_on_cpu(monkeypatch) -> None:
+    """CPU: ``auto``/``none`` train in fp32; ``bf16`` autocasts where the CPU has native bf16
+    and is a ConfigError elsewhere; ``fp16`` needs CUDA."""
+    from sempose.train import trainer as tr
+
+    cpu = torch.device("cpu")
+    assert tr.resolve_amp("auto", cpu) is None and tr.resolve_amp("none", cpu) is None
+    with pytest.raises(ConfigError, match="fp16"):
+        tr.resolve_amp("fp16", cpu)
+    monkeypatch.setattr(tr, "cpu_has_native_bf16", lambda: True)
+    assert tr.resolve_amp("bf16", cpu) is torch.bfloat16
+    monkeypatch.setattr(tr, "cpu_has_native_bf16", lambda: False)
+    with pytest.raises(ConfigError, match="native bf16"):
+        tr.resolve_amp("bf16", cpu)

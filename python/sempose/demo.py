@@ -141,7 +141,9 @@ class DemoConfig:
     ``seed``, ``objects`` (obj_ids of the set, or ``N`` for ids 1..N; default
     :data:`DEMO_OBJECTS`), ``objects_per_image`` (min, max), ``depth_mm`` (range of the
     object distances), ``rotations`` (``"tabletop"`` or ``"uniform"``) and ``rest_poses``
-    (tabletop: each object's most probable rest poses kept; ``None``: all): the synthetic dataset.
+    (tabletop: each object's most probable rest poses kept; ``None``: all) and ``border_margin``
+    (projected centres at least this many projected bounding radii inside the image border):
+    the synthetic dataset.
     ``workers``: processes/threads for generation and preprocessing (default: all cores).
     ``val_points``: validations during training (learning-curve points). ``probe_steps``: steps
     of the timing run. ``max_steps``: an upper bound on the planned steps (quick checks, tests).
@@ -160,6 +162,7 @@ class DemoConfig:
     depth_mm: tuple[float, float] = (400.0, 900.0)
     rotations: str = "tabletop"
     rest_poses: int | None = 1
+    border_margin: float = 0.0
     workers: int | None = None
     val_points: int = 6
     probe_steps: int = 12
@@ -238,6 +241,7 @@ def synth_settings(cfg: DemoConfig) -> dict[str, Any]:
         "depth_mm": list(cfg.depth_mm),
         "rotations": cfg.rotations,
         "rest_poses": cfg.rest_poses,
+        "border_margin": cfg.border_margin,
         "width": DEMO_WIDTH,
         "height": DEMO_HEIGHT,
         "K": list(DEMO_K),
@@ -282,6 +286,7 @@ def make_data(cfg: DemoConfig, root: Path, workers: int) -> dict[str, Any]:
             max_depth=cfg.depth_mm[1],
             rotations=cfg.rotations,
             rest_poses=cfg.rest_poses,
+            border_margin=cfg.border_margin,
         ),
     )
     _log(f"data: generating {cfg.train_images} training + {cfg.test_images} test images into {root}")
@@ -396,7 +401,9 @@ def train(
     plan: dict[str, Any] | None = None
     if plan_path.is_file() and latest.is_file() and not cfg.retrain:
         plan = json.loads(plan_path.read_text())
-        if plan.get("base") != base:
+        # the dataset too: data regenerated with other settings under the same root must not be
+        # trained on by resuming (or reusing) a model of the old data
+        if plan.get("base") != base or plan.get("data") != synth_settings(cfg):
             _log("train: settings changed, training again")
             plan = None
         else:
@@ -422,6 +429,7 @@ def train(
             sched = {"iterations": n, "val_every": max(1, math.ceil(n / cfg.val_points))}
         plan = {
             "base": base,
+            "data": synth_settings(cfg),
             **sched,
             "budget_s": round(left, 1),
             "time_limit_min": round(max(left, 60.0) / 60.0, 3),

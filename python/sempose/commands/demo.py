@@ -51,6 +51,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"tabletop: each object's N most probable rest poses, 0 or all: all ({d.rest_poses or 'all'})",
     )  # fmt: skip
     parser.add_argument(
+        "--border-margin", type=float, default=d.border_margin, metavar="M",
+        help="projected object centres at least M projected bounding radii inside the image border "
+        f"({d.border_margin:g})",
+    )  # fmt: skip
+    parser.add_argument(
         "--workers", type=int, default=None, help="generation/preprocessing workers (all cores)"
     )
     parser.add_argument(
@@ -78,6 +83,7 @@ def run(args: argparse.Namespace) -> int:
         depth_mm=args.depth,
         rotations=args.rotations,
         rest_poses=args.rest_poses,
+        border_margin=args.border_margin,
         workers=args.workers,
         overrides=list(args.overrides),
         retrain=args.retrain,

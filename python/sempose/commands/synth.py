@@ -38,6 +38,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--depth", type=float_range, default=None, metavar="MIN-MAX",
         help="range of the object distances from the camera, mm (default 400-1600)",
     )  # fmt: skip
+    parser.add_argument(
+        "--border-margin", type=float, default=0.0, metavar="M",
+        help="keep projected object centres at least M projected bounding radii inside the image "
+        "border (0: anywhere in the central 90 %%; default 0)",
+    )  # fmt: skip
     parser.add_argument("--workers", type=int, default=min(4, os.cpu_count() or 1), help="worker processes")
     parser.add_argument(
         "--images-per-scene", type=int, default=500, help="images per scene folder (default 500)"
@@ -92,6 +97,7 @@ def run(args: argparse.Namespace) -> int:
         backgrounds=args.backgrounds,
         rotations=args.rotations,
         rest_poses=args.rest_poses,
+        border_margin=args.border_margin,
         **({"min_depth": args.depth[0], "max_depth": args.depth[1]} if args.depth else {}),
     )
     cfg = SynthConfig(

@@ -1,4 +1,5 @@
-"""ResNet backbone (torchvision ResNet-18/34/50) returning C3, C4, C5 (strides 8, 16, 32).
+"""ResNet backbone (torchvision ResNet-18/34/50, optionally with scaled channel widths) returning
+C3, C4, C5 (strides 8, 16, 32).
 
 Input: ``(B, 3, H, W)`` float RGB in ``[0, 1]``; ImageNet mean/std normalisation happens here
 (one place). Every stride-2 layer is a padded 3×3 (or 7×7/1×1 with matching padding) conv or
@@ -21,6 +22,43 @@ IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
 _OUT_CHANNELS = {"resnet18": (128, 256, 512), "resnet34": (128, 256, 512), "resnet50": (512, 1024, 2048)}
+_BLOCKS = {"resnet18": (2, 2, 2, 2), "resnet34": (3, 4, 6, 3), "resnet50": (3, 4, 6, 3)}
+
+
+def scaled_resnet(name: str, width: float, norm: type[nn.Module]) -> torchvision.models.ResNet:
+    """torchvision's ResNet ``name`` with every stage's channels times ``width`` (stem
+    ``int(64·width)``, stage ``k`` ``int(64·width)·2^k`` planes), built from torchvision's own
+    blocks and initialisation; ``width == 1`` is exactly ``torchvision.models.<name>``."""
+    if width == 1.0:
+        return getattr(torchvision.models, name)(weights=None, norm_layer=norm)
+    from torchvision.models.resnet import BasicBlock, Bottleneck
+
+    block = Bottleneck if name == "resnet50" else BasicBlock
+    net = torchvision.models.ResNet(block, list(_BLOCKS[name]), norm_layer=norm)
+    base = int(64 * width)
+    net.inplanes = base
+    net.conv1 = nn.Conv2d(3, base, kernel_size=7, stride=2, padding=3, bias=False)
+    net.bn1 = norm(base)
+    # _make_layer reads and advances net.inplanes, so the stages are rebuilt in order
+    net.layer1 = net._make_layer(block, base, _BLOCKS[name][0])
+    net.layer2 = net._make_layer(block, base * 2, _BLOCKS[name][1], stride=2)
+    net.layer3 = net._make_layer(block, base * 4, _BLOCKS[name][2], stride=2)
+    net.layer4 = net._make_layer(block, base * 8, _BLOCKS[name][3], stride=2)
+    net.fc = nn.Linear(base * 8 * block.expansion, 1000)
+    for m in net.modules():  # torchvision's initialisation of the rebuilt layers
+        if isinstance(m, nn.Conv2d):
+            nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+        elif isinstance(m, nn.BatchNorm2d):
+            nn.init.constant_(m.weight, 1)
+            nn.init.constant_(m.bias, 0)
+    return net
+
+
+def out_channels(name: str, width: float = 1.0) -> tuple[int, int, int]:
+    """Channels of C3, C4, C5 of ``name`` at channel multiplier ``width``."""
+    expansion = 4 if name == "resnet50" else 1
+    base = int(64 * width)
+    return (base * 2 * expansion, base * 4 * expansion, base * 8 * expansion)
 
 
 def load_state_dict_file(path: str | Path) -> dict[str, Tensor]:
@@ -72,7 +110,7 @@ class ResNetBackbone(nn.Module):
         if cfg.name not in _OUT_CHANNELS:
             raise ConfigError(f"backbone.name: {cfg.name!r} is not one of {sorted(_OUT_CHANNELS)}")
         norm = FrozenBatchNorm2d if cfg.norm == "frozen_bn" else nn.BatchNorm2d
-        net = getattr(torchvision.models, cfg.name)(weights=None, norm_layer=norm)
+        net = scaled_resnet(cfg.name, cfg.width, norm)
         if cfg.weights:
             sd = (
                 load_state_dict_file(cfg.weights)
@@ -94,7 +132,7 @@ class ResNetBackbone(nn.Module):
                 )
         self.stem = nn.Sequential(net.conv1, net.bn1, net.relu, net.maxpool)
         self.layer1, self.layer2, self.layer3, self.layer4 = net.layer1, net.layer2, net.layer3, net.layer4
-        self.out_channels: tuple[int, int, int] = _OUT_CHANNELS[cfg.name]
+        self.out_channels: tuple[int, int, int] = out_channels(cfg.name, cfg.width)
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
         stages = [self.stem, self.layer1, self.layer2, self.layer3, self.layer4]
@@ -111,4 +149,11 @@ class ResNetBackbone(nn.Module):
         return [c3, c4, c5]
 
 
-__all__ = ["IMAGENET_MEAN", "IMAGENET_STD", "ResNetBackbone", "load_state_dict_file"]
+__all__ = [
+    "IMAGENET_MEAN",
+    "IMAGENET_STD",
+    "ResNetBackbone",
+    "load_state_dict_file",
+    "out_channels",
+    "scaled_resnet",
+]

@@ -35,6 +35,14 @@ import yaml
 from sempose.errors import ConfigError
 
 STRIDES: tuple[int, ...] = (8, 16, 32, 64, 128)
+#: FCOS regress ranges of ``max(l, t, r, b)`` (px) of P3..P7 (DESIGN §4).
+REGRESS_RANGES: tuple[tuple[float, float], ...] = (
+    (-1.0, 64.0),
+    (64.0, 128.0),
+    (128.0, 256.0),
+    (256.0, 512.0),
+    (512.0, float("inf")),
+)
 
 
 @dataclass
@@ -47,22 +55,29 @@ class BackboneConfig:
     state dict. ``norm``: ``bn`` (trainable BatchNorm; use it from scratch) or ``frozen_bn``
     (torchvision ``FrozenBatchNorm2d``; use it with pretrained weights). ``frozen_stages``:
     number of leading stages whose parameters are frozen: 0 none, 1 stem, 2 stem + layer1,
-    3 + layer2, 4 + layer3, 5 everything."""
+    3 + layer2, 4 + layer3, 5 everything. ``width``: multiplier of every stage's channels
+    (1.0 = torchvision's network; e.g. 0.5 = ResNet-18 with 32…256 channels, a quarter of the
+    convolution work, for training from scratch on a CPU; pretrained weights need 1.0)."""
 
     name: str = "resnet50"
     weights: str | None = None
     norm: str = "bn"
     frozen_stages: int = 0
+    width: float = 1.0
 
 
 @dataclass
 class NeckConfig:
     """``tsfpn`` (paper) or ``fpn`` (ablation B0); ``channels`` of every level P3..P7;
-    ``attention_kernel``: kernel of the TSFM attention convs (7 in the paper)."""
+    ``attention_kernel``: kernel of the TSFM attention convs (7 in the paper). ``levels``: output
+    levels, 5 = P3–P7 (the paper), 4 = P3–P6, 3 = P3–P5: at small inputs the upper levels are
+    1–3 cells wide and receive no positive samples, while the heads' per-level work is the same;
+    the top level keeps every object larger than the lower levels' regress ranges."""
 
     type: str = "tsfpn"
     channels: int = 256
     attention_kernel: int = 7
+    levels: int = 5
 
 
 @dataclass
@@ -168,7 +183,24 @@ class ModelConfig:
 
     @property
     def strides(self) -> tuple[int, ...]:
-        return STRIDES
+        """Strides of the output levels (``neck.levels`` of P3..P7)."""
+        return STRIDES[: self.neck.levels]
+
+    @property
+    def regress_ranges(self) -> tuple[tuple[float, float], ...]:
+        """Regress ranges of the output levels; the top one is open-ended."""
+        ranges = list(REGRESS_RANGES[: self.neck.levels])
+        ranges[-1] = (ranges[-1][0], float("inf"))
+        return tuple(ranges)
+
+    def assign_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of :func:`sempose.labels.assign_targets` that depend on the model:
+        its levels and the translation code's reference focal length."""
+        return {
+            "strides": list(self.strides),
+            "regress_ranges": [list(r) for r in self.regress_ranges],
+            "focal_ref": float(self.coder.focal_ref),
+        }
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> ModelConfig:
@@ -257,6 +289,17 @@ def validate(cfg: ModelConfig) -> None:
     for key in ("head.num_convs", "head.pose_convs", "head.iter_convs"):
         if _get(cfg, key) < 0:
             raise ConfigError(f"{key}: must be >= 0, got {_get(cfg, key)}")
+    if not 0.0 < cfg.backbone.width <= 4.0 or int(64 * cfg.backbone.width) < 8:
+        raise ConfigError(
+            f"backbone.width: must be in (0, 4] with at least 8 stem channels, got {cfg.backbone.width}"
+        )
+    if cfg.backbone.width != 1.0 and cfg.backbone.weights:
+        raise ConfigError(
+            f"backbone.width: pretrained weights ({cfg.backbone.weights}) exist only for width 1.0, "
+            f"got {cfg.backbone.width}"
+        )
+    if not 3 <= cfg.neck.levels <= 5:
+        raise ConfigError(f"neck.levels: must be 3, 4 or 5 (P3..P5, P6, P7), got {cfg.neck.levels}")
     if not 0 <= cfg.backbone.frozen_stages <= 5:
         raise ConfigError(f"backbone.frozen_stages: must be in 0..5, got {cfg.backbone.frozen_stages}")
     if cfg.head.first_kernel % 2 != 1 or cfg.neck.attention_kernel % 2 != 1:
@@ -378,6 +421,7 @@ def load_config(
 
 __all__ = [
     "ABLATIONS",
+    "REGRESS_RANGES",
     "STRIDES",
     "BackboneConfig",
     "CoderConfig",

@@ -48,7 +48,8 @@ class SEMPose(nn.Module):
 
     ``forward(images)`` returns ``{"cls_logits" (B,P,C), "bbox_regression" (B,P,4)
     (l,t,r,b)/stride, "rotation" (B,P,6|4), "translation" (B,P,3) code, "anchors" (P,2) px,
-    "strides" (P,), "level_sizes" (5,2) int64 (H_l, W_l), "image_size" (2,) int64 (H, W)}``."""
+    "strides" (P,), "level_sizes" (L,2) int64 (H_l, W_l) of the L = ``neck.levels`` levels,
+    "image_size" (2,) int64 (H, W)}``."""
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
@@ -57,7 +58,9 @@ class SEMPose(nn.Module):
         self.coder = PoseCoder(cfg.coder.rotation, cfg.coder.translation, cfg.coder.focal_ref)
         self.backbone = ResNetBackbone(cfg.backbone)
         ch = cfg.neck.channels
-        self.neck = PyramidNeck(self.backbone.out_channels, ch, cfg.neck.type, cfg.neck.attention_kernel)
+        self.neck = PyramidNeck(
+            self.backbone.out_channels, ch, cfg.neck.type, cfg.neck.attention_kernel, cfg.neck.levels
+        )
         h = cfg.head
         width = h.channels or ch
         self.cls_head = ClassificationHead(ch, width, cfg.num_classes, h.num_convs, h.gn_groups, h.prior_prob)

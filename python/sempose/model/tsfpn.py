@@ -122,21 +122,30 @@ class TSFM(nn.Module):
 class PyramidNeck(nn.Module):
     """TS-FPN (``fusion="tsfpn"``) or plain FPN (``fusion="fpn"``, ablation B0).
 
-    ``forward([C3, C4, C5]) -> [P3, P4, P5, P6, P7]``, each ``(B, channels, ceil(H/s), ceil(W/s))``."""
+    ``forward([C3, C4, C5]) -> [P3, P4, P5, P6, P7]``, each ``(B, channels, ceil(H/s), ceil(W/s))``;
+    ``levels`` 4 or 3 stops after P6 or P5."""
 
     def __init__(
-        self, in_channels: tuple[int, int, int], channels: int = 256, fusion: str = "tsfpn", kernel: int = 7
+        self,
+        in_channels: tuple[int, int, int],
+        channels: int = 256,
+        fusion: str = "tsfpn",
+        kernel: int = 7,
+        levels: int = 5,
     ) -> None:
         super().__init__()
         if fusion not in ("tsfpn", "fpn"):
             raise ValueError(f"fusion: expected 'tsfpn' or 'fpn', got {fusion!r}")
+        if levels not in (3, 4, 5):
+            raise ValueError(f"levels: expected 3, 4 or 5, got {levels}")
         self.fusion = fusion
+        self.levels = levels
         self.lateral = nn.ModuleList(nn.Conv2d(c, channels, 1) for c in in_channels)
         self.output = nn.ModuleList(nn.Conv2d(channels, channels, 3, padding=1) for _ in in_channels)
         # One TSFM per top-down merge (P4 <- P5, P3 <- P4).
         self.tsfm = nn.ModuleList(TSFM(kernel) for _ in in_channels[:-1]) if fusion == "tsfpn" else None
-        self.p6 = nn.Conv2d(channels, channels, 3, stride=2, padding=1)
-        self.p7 = nn.Conv2d(channels, channels, 3, stride=2, padding=1)
+        self.p6 = nn.Conv2d(channels, channels, 3, stride=2, padding=1) if levels >= 4 else None
+        self.p7 = nn.Conv2d(channels, channels, 3, stride=2, padding=1) if levels >= 5 else None
         for m in self.modules():
             if isinstance(m, nn.Conv2d) and m.out_channels == channels:
                 nn.init.kaiming_uniform_(m.weight, a=1)
@@ -155,9 +164,12 @@ class PyramidNeck(nn.Module):
         for level in range(len(feats) - 2, -1, -1):
             inner = self.merge(level, self.lateral[level](feats[level]), inner)
             outs.insert(0, self.output[level](inner))
+        if self.p6 is None:
+            return outs
         p6 = self.p6(outs[-1])
-        p7 = self.p7(F.relu(p6))
-        return [*outs, p6, p7]
+        if self.p7 is None:
+            return [*outs, p6]
+        return [*outs, p6, self.p7(F.relu(p6))]
 
 
 __all__ = [

@@ -80,6 +80,10 @@ class SceneConfig:
     max_depth: float = 1600.0
     #: Std of the projected object centres around the cluster centre, × image width.
     spread: float = 0.14
+    #: Projected object centres stay at least this many projected bounding radii (f·r/z px)
+    #: inside the image border (centred where the image is too small for that); 0: anywhere in
+    #: the central 90 % of the image, so that near objects are often cut by the border.
+    border_margin: float = 0.0
     #: Objects less visible than this are removed from the image (and the image re-rendered).
     min_visib_fract: float = 0.05
     #: Ambient light range; the light direction is random, from the camera side.
@@ -111,6 +115,8 @@ class SceneConfig:
             raise InvalidInputError(
                 f"depth range: need 0 < min < max, got {self.min_depth}, {self.max_depth}"
             )
+        if not self.border_margin >= 0:
+            raise InvalidInputError(f"border_margin: must be >= 0, got {self.border_margin}")
         if not 0 <= self.min_visib_fract < 1:
             raise InvalidInputError(f"min_visib_fract: must be in [0, 1), got {self.min_visib_fract}")
         if self.rotations not in ROTATION_MODES:
@@ -300,8 +306,12 @@ def sample_poses(
     for i in range(n):
         for _ in range(max_tries):
             uv = centre + rng.normal(0.0, cfg.spread * w, 2)
-            uv = np.clip(uv, [0.05 * w, 0.05 * h], [0.95 * w, 0.95 * h])
             z = rng.uniform(cfg.min_depth, cfg.max_depth)
+            margin = cfg.border_margin * np.array([camera.fx, camera.fy]) * radii[i] / z
+            lo = np.maximum([0.05 * w, 0.05 * h], margin)
+            hi = np.minimum([0.95 * w, 0.95 * h], [w, h] - margin)
+            mid = np.array([0.5 * w, 0.5 * h])
+            uv = np.where(lo <= hi, np.clip(uv, lo, hi), mid)
             cand = z * (K_inv @ np.array([uv[0], uv[1], 1.0]))
             if all(np.linalg.norm(cand - t[j]) > 0.9 * (radii[i] + radii[j]) for j in placed):
                 break

@@ -121,7 +121,8 @@ class ScheduleConfig:
     iterations: int | None = None  # if set, overrides epochs (total optimizer steps)
     batch_size: int = 16  # per process
     seed: int = 0
-    amp: str = "auto"  # auto (bf16 on CUDA when supported, else fp16; none on CPU) | bf16 | fp16 | none
+    # auto (CUDA: bf16 when supported, else fp16; CPU: none) | bf16 (CPU too, if native) | fp16 | none
+    amp: str = "auto"
     channels_last: bool = True  # on CUDA only
     device: str = "auto"  # auto | cpu | cuda
     log_every: int = 10  # steps between metrics.jsonl lines

@@ -172,7 +172,7 @@ def build_trainer(
         strategy=mcfg.assigner,
         min_visib_fract=d.min_visib_fract,
         assign_fn=assign_fn,
-        assign_kwargs={"focal_ref": float(mcfg.coder.focal_ref)} if assign_fn is None else None,
+        assign_kwargs=mcfg.assign_kwargs() if assign_fn is None else None,
         visibility_cache=d.visibility_cache,
         symmetries=symmetries,
     )

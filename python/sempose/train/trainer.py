@@ -11,7 +11,8 @@ step of the SEMPose network.
   ``lr/div_factor`` to ``lr``, then linear decay to ``lr/div_factor/final_div_factor``; momentum
   is not cycled (AdamW betas stay as configured). Gradients are clipped at L2 norm
   ``optim.clip_grad_norm`` (after unscaling under fp16).
-- **Devices**: CUDA (AMP bf16 or fp16 with a GradScaler, channels_last) or CPU (fp32).
+- **Devices**: CUDA (AMP bf16 or fp16 with a GradScaler, channels_last) or CPU (fp32, or bf16
+  autocast with ``schedule.amp: bf16`` on CPUs with native bf16: AMX / AVX512-BF16).
 - **DDP**: when launched by ``torchrun`` (``WORLD_SIZE > 1``) the process group is gloo on CPU,
   NCCL on CUDA; each rank reads its own shard of the sampler; rank 0 logs, validates and writes
   checkpoints.
@@ -107,10 +108,35 @@ def resolve_device(name: str, local_rank: int = 0) -> torch.device:
     return torch.device("cuda", local_rank)
 
 
+def cpu_has_native_bf16() -> bool:
+    """Whether this CPU computes bf16 convolutions natively (AMX or AVX512-BF16 through oneDNN);
+    elsewhere PyTorch emulates bf16 on the CPU and it is slower than fp32."""
+    try:
+        native = torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported()
+    except AttributeError:  # older torch without the probes
+        native = False
+    return bool(native and torch.backends.mkldnn.is_available())
+
+
 def resolve_amp(amp: str, device: torch.device) -> torch.dtype | None:
-    """``auto``: bf16 on CUDA when supported, else fp16; none on CPU."""
-    if device.type != "cuda" or amp == "none":
+    """``auto``: bf16 on CUDA when supported, else fp16; none on CPU (fp32, reproducible on any
+    CPU). ``bf16`` on the CPU: autocast to bf16 where the CPU has native bf16 (see
+    :func:`cpu_has_native_bf16`; a :class:`ConfigError` elsewhere); ``fp16`` needs CUDA."""
+    if amp == "none":
         return None
+    if device.type != "cuda":
+        if amp == "auto":
+            return None
+        if amp == "fp16":
+            raise ConfigError(
+                "config key 'schedule.amp' is 'fp16', which needs CUDA; on the CPU use bf16 or none"
+            )
+        if not cpu_has_native_bf16():
+            raise ConfigError(
+                "config key 'schedule.amp' is 'bf16' but this CPU has no native bf16 (AMX or AVX512-BF16): "
+                "PyTorch would emulate it, slower than fp32; use 'none'"
+            )
+        return torch.bfloat16
     if amp == "auto":
         return torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16
     return torch.bfloat16 if amp == "bf16" else torch.float16
@@ -284,6 +310,9 @@ class Trainer:
             betas=(o.betas[0], o.betas[1]),
             eps=o.eps,
             weight_decay=o.weight_decay,
+            # one fused kernel over all parameters: on 2 CPU cores the per-tensor loop of the default
+            # implementation costs ~4x as much (45 vs 11 ms for sempose-r18-cpu)
+            fused=self.device.type in ("cpu", "cuda"),
         )
         self.scheduler = torch.optim.lr_scheduler.OneCycleLR(
             self.optimizer,
