@@ -154,7 +154,10 @@ class DemoConfig:
     out: str | os.PathLike[str] = "runs/demo"
     minutes: float = 15.0
     data_root: str | os.PathLike[str] | None = None
-    train_images: int = 800
+    # 4000, not 800: with 800 images the network fits the training scenes far better than the
+    # test scenes within the budget (median rotation error 16-19 deg vs 27-73 deg on the
+    # asymmetric objects); the extra images cost about a minute of generation (README)
+    train_images: int = 4000
     test_images: int = 100
     seed: int = 0
     objects: int | Sequence[int] = DEMO_OBJECTS
@@ -303,9 +306,19 @@ def train_config_dict(cfg: DemoConfig, root: Path) -> dict[str, Any]:
     """:data:`TRAIN_CONFIG` with the data root and ``cfg.overrides`` applied (validated)."""
     from sempose.train.config import apply_overrides, config_from_dict, config_to_dict
 
+    from sempose.train.trainer import cpu_has_native_bf16
+
     d = copy.deepcopy(TRAIN_CONFIG)
     d["data"]["root"] = str(root)
     d["model_overrides"]["objects"] = object_ids(cfg.objects)
+    # On the CPU, bf16 autocast where the CPU computes bf16 natively (AMX / AVX512-BF16): the
+    # backbone's step takes about half the time there; elsewhere fp32 (emulated bf16 is slower).
+    import torch
+
+    if torch.cuda.is_available():
+        d["schedule"]["amp"] = "auto"
+    else:
+        d["schedule"]["amp"] = "bf16" if cpu_has_native_bf16() else "none"
     apply_overrides(d, cfg.overrides)
     return config_to_dict(config_from_dict(d))
 
