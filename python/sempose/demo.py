@@ -304,8 +304,9 @@ def make_data(cfg: DemoConfig, root: Path, workers: int) -> dict[str, Any]:
 
 def train_config_dict(cfg: DemoConfig, root: Path) -> dict[str, Any]:
     """:data:`TRAIN_CONFIG` with the data root and ``cfg.overrides`` applied (validated)."""
-    from sempose.train.config import apply_overrides, config_from_dict, config_to_dict
+    import torch
 
+    from sempose.train.config import apply_overrides, config_from_dict, config_to_dict
     from sempose.train.trainer import cpu_has_native_bf16
 
     d = copy.deepcopy(TRAIN_CONFIG)
@@ -313,8 +314,6 @@ def train_config_dict(cfg: DemoConfig, root: Path) -> dict[str, Any]:
     d["model_overrides"]["objects"] = object_ids(cfg.objects)
     # On the CPU, bf16 autocast where the CPU computes bf16 natively (AMX / AVX512-BF16): the
     # backbone's step takes about half the time there; elsewhere fp32 (emulated bf16 is slower).
-    import torch
-
     if torch.cuda.is_available():
         d["schedule"]["amp"] = "auto"
     else:
