@@ -1,10 +1,11 @@
 # Small SEMPose for CPU training on the embedded synthetic default (about 15 minutes on 2 cores).
 # ResNet-18 from scratch (trainable BatchNorm), TS-FPN and heads at 64 channels (GroupNorm 16),
 # 2 convs in the class/box towers, 2+1 depthwise-separable convs in the iterative pose heads
-# (one iteration, as in the paper), 320x240 input. The structure is the paper's; only widths
-# and depths are reduced. Measured on this project's shared 2-core machine, one torch thread:
-# a training step with batch 4 takes about 1.9 s (about 470 steps in 15 minutes), inference
-# about 0.24 s per image.
+# (one iteration, as in the paper). The structure is the paper's; only widths and depths are
+# reduced. The demo trains it at 160x120 input (model_overrides.input_size); measured on this
+# project's 2-core machine (2 torch threads, bf16 autocast on its AMX CPU): a training step with
+# batch 8 takes about 0.43 s (about 1750 steps in the demo's 13 minutes of training).
+# Options for other budgets: backbone.width (scaled channels), neck.levels (3 = P3-P5).
 name: sempose-r18-cpu
 objects: [1, 2, 3, 4, 5, 6, 7, 8]  # the synthetic default (sempose synth); the trainer may override
 input_size: [320, 240]          # [width, height]
