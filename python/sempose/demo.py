@@ -100,7 +100,9 @@ TRAIN_CONFIG: dict[str, Any] = {
             "shift": 0.0,
         },
     },
-    "optim": {"lr": 1.0e-3, "warmup_frac": 0.03, "clip_grad_norm": 35.0},
+    # weight decay 0.05 (AdamW; the trainer default is 5e-4): a 15-min run with it gave 30.5 % /
+    # AUC 68.3 against 27.7 % / 64.7 (README), the network still generalises worse than it fits
+    "optim": {"lr": 1.0e-3, "weight_decay": 0.05, "warmup_frac": 0.03, "clip_grad_norm": 35.0},
     "schedule": {
         "batch_size": 8,
         "seed": 0,
