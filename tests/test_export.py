@@ -14,16 +14,18 @@ import torch
 from sempose.cli import main
 from sempose.errors import InvalidInputError
 from sempose.export import FULL_OUTPUTS, RAW_OUTPUTS, OnnxSEMPose, export_onnx
+from sempose.geometry_torch import ray_rotation
 from sempose.model import build_model
 from sempose.predict import SEMPose as Predictor
 
 W, H = 128, 96
 
 
-def tiny_model(seed: int = 0) -> torch.nn.Module:
+def tiny_model(seed: int = 0, **overrides) -> torch.nn.Module:
     torch.manual_seed(seed)
     model = build_model(
         "sempose-r18-cpu",
+        **overrides,
         objects=[3, 7, 9],
         input_size=[W, H],
         neck={"channels": 16},
@@ -75,6 +77,26 @@ def test_full_export_matches_pytorch_postprocess(model, full_onnx):
             assert np.all(np.diff(got["scores"]) <= 0)
     assert max(counts) > 0, "the test model should produce detections"
     assert len(set(counts)) > 1 or max(counts) == 15, "detection counts should vary between images"
+
+
+def test_allocentric_full_export_applies_the_ray_rotation(tmp_path):
+    model = tiny_model(1, coder={"rotation_frame": "allocentric"})
+    path = export_onnx(model, tmp_path / "allo.onnx", postprocess="full")
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    x = torch.rand(1, 3, H, W, generator=torch.Generator().manual_seed(8))
+    K = _K(200.0, 64.0, 48.0)
+    ref = model.predict(x, K)[0]
+    assert len(ref["scores"]) > 0
+    got = dict(
+        zip(FULL_OUTPUTS, sess.run(list(FULL_OUTPUTS), {"image": x.numpy(), "K": K.numpy()}), strict=True)
+    )
+    np.testing.assert_allclose(got["R"], ref["R"].numpy(), atol=1e-5)
+    # and the PyTorch rotation is the ray rotation of t times the decoded code
+    ego = tiny_model(1)
+    ego.load_state_dict(model.state_dict())
+    ref_ego = ego.eval().predict(x, K)[0]
+    torch.testing.assert_close(ref["t"], ref_ego["t"])
+    torch.testing.assert_close(ref["R"], ray_rotation(ref["t"]) @ ref_ego["R"], atol=1e-5, rtol=0)
 
 
 def test_raw_export_dynamic_batch(model, tmp_path):

@@ -97,3 +97,33 @@ def test_encode_non_positive_depth_is_finite_with_finite_gradient():
     strides = torch.tensor([8.0, 16.0], dtype=torch.float64)
     Kt = torch.from_numpy(K)
     _finite_grad(lambda x: gt.encode_translation(x, anchors, strides, Kt), t)
+
+
+def test_ray_rotation_is_the_smallest_rotation_onto_the_ray():
+    """Independent reference: scipy's rotation vector (axis z × t̂, angle acos t̂_z)."""
+    rng = np.random.default_rng(3)
+    t = np.column_stack([rng.uniform(-600, 600, 50), rng.uniform(-400, 400, 50), rng.uniform(50, 2000, 50)])
+    t[0] = (0.0, 0.0, 700.0)  # on the optical axis: the identity
+    d = t / np.linalg.norm(t, axis=1, keepdims=True)
+    axis = np.cross([0.0, 0.0, 1.0], d)
+    sin = np.linalg.norm(axis, axis=1, keepdims=True)
+    angle = np.arctan2(sin[:, 0], d[:, 2])
+    rotvec = np.where(sin > 1e-12, axis / np.maximum(sin, 1e-300), 0.0) * angle[:, None]
+    want = Rotation.from_rotvec(rotvec).as_matrix()
+    got = gt.ray_rotation(torch.from_numpy(t)).numpy()
+    np.testing.assert_allclose(got, want, atol=1e-12)
+    np.testing.assert_allclose(got @ np.array([0.0, 0.0, 1.0]), d, atol=1e-12)
+
+
+def test_allocentric_round_trip_and_invariance_along_the_ray():
+    rng = np.random.default_rng(4)
+    R = torch.from_numpy(Rotation.random(20, random_state=4).as_matrix())
+    t = torch.from_numpy(np.column_stack([rng.uniform(-300, 300, (20, 2)), rng.uniform(300, 1500, 20)]))
+    allo = gt.egocentric_to_allocentric(R, t)
+    torch.testing.assert_close(gt.allocentric_to_egocentric(allo, t), R, atol=1e-12, rtol=0)
+    # the allocentric rotation depends on the ray only, not on the distance along it
+    torch.testing.assert_close(gt.egocentric_to_allocentric(R, 2.5 * t), allo, atol=1e-12, rtol=0)
+    # the rotation between the viewing ray and the object is what the allocentric R keeps:
+    # R_egoᵀ t̂ (the ray in the object frame) equals R_alloᵀ z
+    ray_obj = (R.transpose(-1, -2) @ (t / t.norm(dim=-1, keepdim=True))[..., None])[..., 0]
+    torch.testing.assert_close(ray_obj, allo[..., 2, :], atol=1e-12, rtol=0)

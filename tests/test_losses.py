@@ -197,3 +197,40 @@ def test_bad_targets_name_the_key():
         loss(outputs, [dict(target, anchors=target["anchors"] + 4)], torch.tensor(K))
     with pytest.raises(InvalidInputError, match="K"):
         loss(outputs, [target], torch.eye(4))
+
+
+@pytest.mark.parametrize("rotation_loss", ["geodesic", "chordal"])
+def test_allocentric_rotation_loss_compares_the_code_with_the_ray_relative_gt(rotation_loss):
+    """The code is R relative to the GT viewing ray (scipy reference: rotation by acos t̂_z
+    about z × t̂); symmetries still act on the model side."""
+    outputs, target, ref = _case(7)
+    coder = PoseCoder(rotation_frame="allocentric")
+    pos = ref["labels"] >= 0
+    t = ref["t_gt"][pos]
+    d = t / np.linalg.norm(t, axis=1, keepdims=True)
+    axis = np.cross([0.0, 0.0, 1.0], d)
+    sin = np.linalg.norm(axis, axis=1, keepdims=True)
+    R_ray = Rotation.from_rotvec(axis / sin * np.arctan2(sin, d[:, 2:])).as_matrix()
+    R_allo_gt = np.transpose(R_ray, (0, 2, 1)) @ ref["R_gt"][pos]
+    losses = SEMPoseLoss(LossConfig(rotation_loss=rotation_loss), coder, C)(
+        outputs, [target], torch.tensor(K)
+    )
+    if rotation_loss == "chordal":
+        diff = ref["R_pr"][pos] - R_allo_gt
+        want = np.sqrt(0.5 * (diff**2).sum(axis=(1, 2))).mean()
+    else:
+        want = (
+            (Rotation.from_matrix(R_allo_gt).inv() * Rotation.from_matrix(ref["R_pr"][pos]))
+            .magnitude()
+            .mean()
+        )
+    np.testing.assert_allclose(float(losses["loss_rot"]), want, rtol=1e-4)
+    # a code equal to the allocentric GT costs nothing, with symmetries or without
+    outputs["rotation"][0, pos] = coder.encode_rotation(torch.tensor(R_allo_gt, dtype=torch.float32))
+    target["sym_R"] = np.stack([np.eye(3), Rotation.from_rotvec([0, 0, np.pi]).as_matrix()])[None].repeat(
+        P, 0
+    )
+    for sym in (False, True):
+        cfg = LossConfig(rotation_loss=rotation_loss, symmetric_rotation=sym)
+        losses = SEMPoseLoss(cfg, coder, C)(outputs, [target], torch.tensor(K))
+        assert float(losses["loss_rot"]) < 2e-3

@@ -106,3 +106,34 @@ def test_coder_rejects_unknown_modes():
         PoseCoder(rotation="euler")
     with pytest.raises(ValueError, match="translation"):
         PoseCoder(translation="polar")
+
+
+def _ray_rotation_np(t):
+    """scipy reference: rotation by acos(t̂_z) about z × t̂."""
+    d = t / np.linalg.norm(t, axis=-1, keepdims=True)
+    axis = np.cross([0.0, 0.0, 1.0], d)
+    sin = np.linalg.norm(axis, axis=-1, keepdims=True)
+    return Rotation.from_rotvec(axis / np.maximum(sin, 1e-300) * np.arctan2(sin, d[:, 2:])).as_matrix()
+
+
+@pytest.mark.parametrize("rotation", ["6d", "quat"])
+def test_allocentric_decode_applies_the_ray_of_the_predicted_translation(rotation):
+    t, a, s = _points(32, 5)
+    R_code = Rotation.random(32, random_state=5).as_matrix()
+    T = lambda x: torch.from_numpy(np.asarray(x))  # noqa: E731
+    ego, allo = PoseCoder(rotation), PoseCoder(rotation, rotation_frame="allocentric")
+    code_t = ego.encode_translation(T(t), T(a), T(s), T(K))
+    code_r = ego.encode_rotation(T(R_code))
+    _, R_ego, t_ego = ego.decode(torch.zeros(32, 4, dtype=torch.float64), code_r, code_t, T(a), T(s), T(K))
+    _, R_allo, t_allo = allo.decode(torch.zeros(32, 4, dtype=torch.float64), code_r, code_t, T(a), T(s), T(K))
+    np.testing.assert_allclose(R_ego.numpy(), R_code, atol=1e-10)
+    np.testing.assert_allclose(t_allo.numpy(), t_ego.numpy(), rtol=1e-12)
+    np.testing.assert_allclose(R_allo.numpy(), _ray_rotation_np(t) @ R_code, atol=1e-10)
+    # the loss's target is the inverse map
+    np.testing.assert_allclose(allo.rotation_target(R_allo, t_allo).numpy(), R_code, atol=1e-10)
+    np.testing.assert_allclose(ego.rotation_target(R_allo, t_allo).numpy(), R_allo.numpy())
+
+
+def test_coder_rejects_unknown_rotation_frame():
+    with pytest.raises(ValueError, match="rotation_frame"):
+        PoseCoder(rotation_frame="object")

@@ -23,6 +23,9 @@ Two graphs can be exported (``postprocess=``):
   tensors of :meth:`sempose.model.SEMPose.forward`: ``cls_logits (B, P, C)``,
   ``bbox_regression (B, P, 4)``, ``rotation (B, P, 6|4)``, ``translation (B, P, 3)``
   (anchors and strides are constants of the input size; :func:`sempose.model.make_anchors`).
+  With ``coder.rotation_frame: allocentric`` (in ``sempose.model_config``) the rotation code is
+  relative to the viewing ray: ``R = R_ray(t) · decode(rotation)``
+  (:meth:`sempose.model.coder.PoseCoder.decode`); the ``"full"`` graph applies it.
 
 The model's metadata (``metadata_props``) holds ``sempose.objects`` (JSON list of obj_ids),
 ``sempose.input_size`` (``[W, H]``), ``sempose.postprocess`` and ``sempose.model_config``.

@@ -95,11 +95,44 @@ def encode_translation(
     )
 
 
+def ray_rotation(t: torch.Tensor, eps: float = EPS) -> torch.Tensor:
+    """``t (..., 3)`` (any unit; ``t_z > 0``) → ``R_ray (..., 3, 3)``: the smallest rotation that
+    turns the optical axis ``(0, 0, 1)`` onto the viewing ray ``t/‖t‖`` (axis ``z × t̂``, angle
+    ``acos(t̂_z)``). Allocentric and egocentric rotations are related by ``R_ego = R_ray · R_allo``
+    (GDR-Net's ``allo_to_ego``): ``R_allo`` is what the camera would see of the object were it
+    moved onto the optical axis at the same distance, so it is what the object's appearance
+    determines, wherever the object lies in the image.
+
+    Rodrigues with ``v = z × t̂``, ``c = t̂_z``: ``R = I + [v]× + [v]×² / (1 + c)``; finite for any
+    ray with ``c > −1`` (every object in front of the camera)."""
+    d = F.normalize(t, dim=-1, eps=eps)
+    dx, dy, dz = d.unbind(-1)
+    zero = torch.zeros_like(dx)
+    # [v]× for v = (−d_y, d_x, 0)
+    vx = torch.stack((zero, zero, dx, zero, zero, dy, -dx, -dy, zero), dim=-1).reshape(d.shape[:-1] + (3, 3))
+    eye = torch.eye(3, dtype=d.dtype, device=d.device).expand_as(vx)
+    k = 1.0 / (1.0 + dz).clamp_min(eps)
+    return eye + vx + (vx @ vx) * k[..., None, None]
+
+
+def allocentric_to_egocentric(R_allo: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """``R_allo (..., 3, 3)``, ``t (..., 3)`` → ``R_ego = R_ray(t) · R_allo``."""
+    return ray_rotation(t) @ R_allo
+
+
+def egocentric_to_allocentric(R_ego: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """``R_ego (..., 3, 3)``, ``t (..., 3)`` → ``R_allo = R_ray(t)ᵀ · R_ego``."""
+    return ray_rotation(t).transpose(-1, -2) @ R_ego
+
+
 __all__ = [
+    "allocentric_to_egocentric",
     "decode_translation",
+    "egocentric_to_allocentric",
     "encode_translation",
     "geodesic_distance",
     "matrix_to_rot6d",
     "quaternion_to_matrix",
+    "ray_rotation",
     "rot6d_to_matrix",
 ]

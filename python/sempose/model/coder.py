@@ -8,6 +8,11 @@ boxes/poses (torchvision ``BoxCoder`` style). It follows :mod:`sempose.geometry`
 - Translation ``offset_depth`` (paper): ``(Δx/s, Δy/s, ln(t_z/1000 · f_ref/f))`` at the anchor
   ``((j+0.5)s, (i+0.5)s)``, ``f = (f_x+f_y)/2``; decoded t in mm.
   Translation ``direct`` (C1): t in **metres** (``t_mm / 1000``), no anchor, no K.
+- Rotation frame ``egocentric`` (paper): the code is R itself. ``allocentric`` (GDR-Net's
+  choice; a departure from the paper, off by default): the code is
+  ``R_allo = R_ray(t)ᵀ · R``, the rotation relative to the viewing ray of the object, so that one
+  appearance always maps to one code wherever the object is in the image; it is decoded with the
+  predicted t (:meth:`PoseCoder.decode`) and encoded with the GT t (the loss).
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from sempose import geometry_torch as gt
 from sempose.geometry import DEFAULT_FOCAL_REF
 
 DIRECT_T_SCALE = 1000.0  # mm per unit of the direct (C1) translation code
+ROTATION_FRAMES = ("egocentric", "allocentric")
 
 
 def matrix_to_quaternion(R: Tensor) -> Tensor:
@@ -62,13 +68,20 @@ class PoseCoder:
     """Encodes/decodes boxes, rotations and translations (see the module docstring)."""
 
     def __init__(
-        self, rotation: str = "6d", translation: str = "offset_depth", focal_ref: float = DEFAULT_FOCAL_REF
+        self,
+        rotation: str = "6d",
+        translation: str = "offset_depth",
+        focal_ref: float = DEFAULT_FOCAL_REF,
+        rotation_frame: str = "egocentric",
     ) -> None:
         if rotation not in ("6d", "quat"):
             raise ValueError(f"rotation: expected '6d' or 'quat', got {rotation!r}")
         if translation not in ("offset_depth", "direct"):
             raise ValueError(f"translation: expected 'offset_depth' or 'direct', got {translation!r}")
+        if rotation_frame not in ROTATION_FRAMES:
+            raise ValueError(f"rotation_frame: expected one of {ROTATION_FRAMES}, got {rotation_frame!r}")
         self.rotation = rotation
+        self.rotation_frame = rotation_frame
         self.translation = translation
         self.focal_ref = float(focal_ref)
 
@@ -107,6 +120,20 @@ class PoseCoder:
             return gt.matrix_to_rot6d(R)
         return matrix_to_quaternion(R)
 
+    def rotation_target(self, R: Tensor, t: Tensor) -> Tensor:
+        """The rotation the code must decode to, for the GT pose ``R (..., 3, 3)``,
+        ``t (..., 3)`` (any unit): R (egocentric) or ``R_ray(t)ᵀ · R`` (allocentric)."""
+        if self.rotation_frame == "allocentric":
+            return gt.egocentric_to_allocentric(R, t)
+        return R
+
+    def pose_rotation(self, R_code: Tensor, t: Tensor) -> Tensor:
+        """Inverse of :meth:`rotation_target`: the decoded code's rotation ``(..., 3, 3)`` and
+        the (predicted) ``t (..., 3)`` → the camera-frame (egocentric) R."""
+        if self.rotation_frame == "allocentric":
+            return gt.allocentric_to_egocentric(R_code, t)
+        return R_code
+
     # -- translation -------------------------------------------------------------------------
     def decode_translation(self, code: Tensor, anchors: Tensor, strides: Tensor, K: Tensor) -> Tensor:
         """``code (..., 3)`` → ``t (..., 3)`` mm; ``anchors (..., 2)``, ``strides (...)``,
@@ -129,12 +156,11 @@ class PoseCoder:
     def decode(
         self, reg: Tensor, rot: Tensor, trans: Tensor, anchors: Tensor, strides: Tensor, K: Tensor
     ) -> tuple[Tensor, Tensor, Tensor]:
-        """Boxes ``(..., 4)`` px, R ``(..., 3, 3)``, t ``(..., 3)`` mm from raw head outputs."""
-        return (
-            self.decode_boxes(reg, anchors, strides),
-            self.decode_rotation(rot),
-            self.decode_translation(trans, anchors, strides, K),
-        )
+        """Boxes ``(..., 4)`` px, R ``(..., 3, 3)`` (camera frame, whatever the code's frame),
+        t ``(..., 3)`` mm from raw head outputs."""
+        t = self.decode_translation(trans, anchors, strides, K)
+        R = self.pose_rotation(self.decode_rotation(rot), t)
+        return self.decode_boxes(reg, anchors, strides), R, t
 
 
-__all__ = ["DIRECT_T_SCALE", "PoseCoder", "matrix_to_quaternion"]
+__all__ = ["DIRECT_T_SCALE", "ROTATION_FRAMES", "PoseCoder", "matrix_to_quaternion"]

@@ -108,11 +108,15 @@ class HeadConfig:
 class CoderConfig:
     """``rotation``: ``6d`` (paper) or ``quat`` (C0). ``translation``: ``offset_depth``
     (paper: ``(Δx/s, Δy/s, ln(t_z/1000·f_ref/f))``, :mod:`sempose.geometry`) or ``direct``
-    (C1: t in metres). ``focal_ref``: reference focal length (px) of the depth code."""
+    (C1: t in metres). ``focal_ref``: reference focal length (px) of the depth code.
+    ``rotation_frame``: ``egocentric`` (paper: the code is the camera-frame R) or
+    ``allocentric`` (the code is R relative to the object's viewing ray, decoded with the
+    predicted t; :mod:`sempose.model.coder`)."""
 
     rotation: str = "6d"
     translation: str = "offset_depth"
     focal_ref: float = 1000.0
+    rotation_frame: str = "egocentric"
 
 
 @dataclass
@@ -232,6 +236,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "head.pose_head": ("iterative", "simple"),
     "coder.rotation": ("6d", "quat"),
     "coder.translation": ("offset_depth", "direct"),
+    "coder.rotation_frame": ("egocentric", "allocentric"),
     "loss.translation": ("split", "joint"),
     "loss.rotation_loss": ("geodesic", "chordal"),
     "assigner": ("visible_mbd", "visible_mask", "center"),

@@ -20,7 +20,8 @@ Terms and units (weights in :class:`~sempose.model.config.LossConfig`):
 - ``loss_cls``: sigmoid focal loss (α 0.25, γ 2), summed, ÷ number of positives;
 - ``loss_box``: GIoU loss over positives (mean);
 - ``loss_rot``: geodesic angle in radians (6D) or ``2·acos(|<q_gt, q̂>|)`` (C0) (mean); with
-  ``rotation_loss: chordal`` (6D), ``‖R̂ − R‖_F/√2`` instead (:func:`chordal_loss`);
+  ``rotation_loss: chordal`` (6D), ``‖R̂ − R‖_F/√2`` instead (:func:`chordal_loss`); with
+  ``coder.rotation_frame: allocentric`` the GT is ``R_ray(t_gt)ᵀ R`` (the code's frame);
 - ``loss_trans_xy`` + ``loss_trans_z``: ``‖(t_x,t_y)−gt‖₂`` and ``|t_z−gt|`` in **metres** (mean),
   with t decoded from the predicted code (C1: predicted directly); C2 (``joint``):
   ``loss_trans = ‖t−gt‖₂``. The default weights 10 put 1 cm on a par with 0.1 rad.
@@ -205,7 +206,14 @@ class SEMPoseLoss:
         box_gt = self.coder.decode_boxes(tg["box_targets"][pos], zero2, one)
         losses["loss_box"] = self.cfg.box * generalized_box_iou_loss(box_pred, box_gt, reduction="mean")
 
-        R_gt = gt.rot6d_to_matrix(tg["rot6d"][pos])
+        a = anchors[None].expand(bsz, -1, -1)[pos]
+        s = strides[None].expand(bsz, -1)[pos].to(a.dtype)
+        k = K[:, None].expand(-1, num_points, -1, -1)[pos]
+        t_gt = self.coder.decode_target_translation(tg["trans"][pos], a, s, k) / 1000.0
+
+        # the code's frame (allocentric: relative to the GT viewing ray; symmetries act on the
+        # model side, R·S_k, so they commute with the change of frame)
+        R_gt = self.coder.rotation_target(gt.rot6d_to_matrix(tg["rot6d"][pos]), t_gt)
         sym = self._symmetries(targets, tg["gt_index"], pos)
         rot = outputs["rotation"][pos]
         if self.coder.rotation == "6d":
@@ -215,10 +223,6 @@ class SEMPoseLoss:
             loss_rot = quaternion_loss(rot, R_gt, sym)
         losses["loss_rot"] = self.cfg.rot * loss_rot.mean()
 
-        a = anchors[None].expand(bsz, -1, -1)[pos]
-        s = strides[None].expand(bsz, -1)[pos].to(a.dtype)
-        k = K[:, None].expand(-1, num_points, -1, -1)[pos]
-        t_gt = self.coder.decode_target_translation(tg["trans"][pos], a, s, k) / 1000.0
         t_pred = self.coder.decode_translation(outputs["translation"][pos], a, s, k) / 1000.0
         diff = t_pred - t_gt
         if self.cfg.translation == "joint":

@@ -55,7 +55,9 @@ class SEMPose(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.strides = tuple(cfg.strides)
-        self.coder = PoseCoder(cfg.coder.rotation, cfg.coder.translation, cfg.coder.focal_ref)
+        self.coder = PoseCoder(
+            cfg.coder.rotation, cfg.coder.translation, cfg.coder.focal_ref, cfg.coder.rotation_frame
+        )
         self.backbone = ResNetBackbone(cfg.backbone)
         ch = cfg.neck.channels
         self.neck = PyramidNeck(
