@@ -8,7 +8,7 @@ import torch
 
 from sempose.data.bop import BopDataset
 from sempose.data.dataset import BopTrainDataset, ResumableSampler, collate
-from sempose.errors import ConfigError, DatasetError
+from sempose.errors import ConfigError, DatasetError, InvalidInputError
 from sempose.train.config import AugmentConfig
 
 
@@ -102,6 +102,38 @@ def test_augmentation_is_a_function_of_the_seed(tiny_bop) -> None:
             np.testing.assert_allclose(call["boxes"][inside, j], want[inside], atol=1e-9)
             np.testing.assert_allclose(call["boxes"][~inside, j], np.clip(want[~inside], lo, hi), atol=1e-9)
     assert not np.allclose(rec.calls[0]["K"], rec.calls[2]["K"])
+
+
+def test_random_crop_cuts_image_k_and_boxes_together(tiny_bop) -> None:
+    """``augment.crop``: a window of the input-size image; the crop is where the uncropped
+    sample's pixels, boxes and principal point say it is."""
+    split = BopDataset(tiny_bop.root).split("test")
+    none = dict(color_prob=0.0, blur_prob=0.0, noise_prob=0.0, dropout_prob=0.0)
+    rec, full_rec = Recorder(), Recorder()
+    ds = BopTrainDataset(
+        [(split, 1.0)], [1, 2, 3], (64, 48), augment=AugmentConfig(crop=[40, 30], **none), assign_fn=rec
+    )
+    full = BopTrainDataset(
+        [(split, 1.0)], [1, 2, 3], (64, 48), augment=AugmentConfig(**none), assign_fn=full_rec
+    )
+    offsets = set()
+    for seed in range(6):
+        s, f = ds[(2, seed)], full[(2, seed)]
+        call, ref = rec.calls[-1], full_rec.calls[-1]
+        assert s["image"].shape == (3, 30, 40) and call["image_size"] == (30, 40)
+        x0, y0 = ref["K"][0, 2] - call["K"][0, 2], ref["K"][1, 2] - call["K"][1, 2]
+        assert float(x0).is_integer() and float(y0).is_integer() and 0 <= x0 <= 24 and 0 <= y0 <= 18
+        x0, y0 = int(x0), int(y0)
+        offsets.add((x0, y0))
+        torch.testing.assert_close(s["image"], f["image"][:, y0 : y0 + 30, x0 : x0 + 40])
+        np.testing.assert_allclose(call["K"][[0, 1], [0, 1]], ref["K"][[0, 1], [0, 1]])
+        want = np.clip(ref["boxes"] - [x0, y0, x0, y0], 0, [40, 30, 40, 30])
+        kept = (want[:, 2] - want[:, 0]) * (want[:, 3] - want[:, 1]) >= 1.0
+        np.testing.assert_allclose(call["boxes"], want[kept])
+        np.testing.assert_allclose(call["t"], ref["t"][kept])
+    assert len(offsets) > 1, "the window should move with the seed"
+    with pytest.raises(InvalidInputError, match="augment.crop"):
+        BopTrainDataset([(split, 1.0)], [1], (64, 48), augment=AugmentConfig(crop=[80, 30]))
 
 
 def test_visible_mask_strategy_passes_masks(tiny_bop) -> None:

@@ -234,10 +234,32 @@ def resize(
     return np.ascontiguousarray(out), K2, b, new_masks
 
 
+def crop(
+    image: U8, K: F64, boxes: F64, masks: list[np.ndarray] | None, x0: int, y0: int, width: int, height: int
+) -> tuple[U8, F64, F64, list[np.ndarray] | None]:
+    """The ``width × height`` window at top-left ``(x0, y0)`` px of the image: K through
+    ``crop_intrinsics``, boxes shifted and clipped to the window (a box outside it gets zero
+    area), masks cut the same way. Poses do not change."""
+    _check_image(image)
+    h, w = image.shape[:2]
+    if not (0 <= x0 and 0 <= y0 and x0 + width <= w and y0 + height <= h):
+        raise InvalidInputError(
+            f"crop: window {width}x{height} at ({x0}, {y0}) does not fit in the {w}x{h} image"
+        )
+    out = np.ascontiguousarray(image[y0 : y0 + height, x0 : x0 + width])
+    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 4) - np.array([x0, y0, x0, y0], dtype=np.float64)
+    b = np.clip(b, 0.0, np.array([width, height, width, height], dtype=np.float64))
+    new_masks = None
+    if masks is not None:
+        new_masks = [np.ascontiguousarray(m[y0 : y0 + height, x0 : x0 + width]) for m in masks]
+    return out, crop_intrinsics(K, x0, y0), b, new_masks
+
+
 __all__ = [
     "BackgroundPool",
     "ColorParams",
     "color_augment",
+    "crop",
     "replace_background",
     "resize",
     "scale_shift",

@@ -7,7 +7,8 @@ Pipeline of one sample (:meth:`BopTrainDataset.__getitem__`), all in the loader 
    ``x1, y1, x2, y2`` (pixel edges) clipped to the image;
 2. resize to the network input (K through :func:`sempose.geometry.scale_intrinsics`);
 3. training only: scale/shift (K, boxes, masks change; poses do not), background replacement
-   (outside the union of ``mask_visib``), see :mod:`sempose.data.augment`;
+   (outside the union of ``mask_visib``), then with ``augment.crop`` a random window of that
+   size (:func:`sempose.data.augment.crop`), see :mod:`sempose.data.augment`;
 4. label assignment through the Rust core (:func:`sempose.labels.assign_targets`) on the image
    **before** the colour chain (visibility maps must see the real image, not the noise);
 5. colour chain (training only).
@@ -100,6 +101,17 @@ class BopTrainDataset(Dataset):
         self.width, self.height = int(input_size[0]), int(input_size[1])
         self.augment = augment if (augment is not None and getattr(augment, "enabled", True)) else None
         self.color = aug.ColorParams.from_config(self.augment) if self.augment is not None else None
+        self.crop: tuple[int, int] | None = None
+        crop = getattr(self.augment, "crop", None) if self.augment is not None else None
+        if crop is not None:
+            if len(crop) != 2 or not all(
+                0 < int(c) <= m for c, m in zip(crop, (self.width, self.height), strict=True)
+            ):
+                raise InvalidInputError(
+                    f"augment.crop: expected [width, height] within the input size "
+                    f"{self.width}x{self.height}, got {list(crop)}"
+                )
+            self.crop = (int(crop[0]), int(crop[1]))
         self.strategy = strategy
         self.min_visib_fract = float(min_visib_fract)
         self._assign = assign_fn
@@ -203,6 +215,11 @@ class BopTrainDataset(Dataset):
                 image = aug.replace_background(
                     image, fg, self._backgrounds.sample(rng, self.height, self.width)
                 )
+        if rng is not None and self.crop is not None:
+            cw, ch = self.crop
+            x0 = int(rng.integers(0, self.width - cw + 1))
+            y0 = int(rng.integers(0, self.height - ch + 1))
+            image, K, boxes, masks = aug.crop(image, K, boxes, masks, x0, y0, cw, ch)
         # drop GTs whose box left the image
         area = (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
         ok = np.flatnonzero(area >= 1.0)
@@ -251,7 +268,7 @@ class BopTrainDataset(Dataset):
             # one rayon thread per loader worker (workers are the parallelism); all in-process
             kwargs["num_threads"] = 1 if torch.utils.data.get_worker_info() is not None else 0
         return self._assign(
-            (self.height, self.width),
+            image.shape[:2],
             boxes,
             labels,
             R,

@@ -85,6 +85,10 @@ class AugmentConfig:
     background_prob: float = 0.0
     scale: float = 0.0  # geometric: zoom U(1-scale, 1+scale) (updates K, boxes, masks)
     shift: float = 0.0  # geometric: shift U(-shift, shift) · image size
+    # [width, height]: train on a random window of this size of the image at the network input
+    # size (after scale/shift): the network sees objects at the input's resolution for the cost
+    # of a crop-sized step; inference and validation run on whole images. null: off
+    crop: list[int] | None = None
 
 
 @dataclass
