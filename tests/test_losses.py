@@ -234,33 +234,3 @@ def test_allocentric_rotation_loss_compares_the_code_with_the_ray_relative_gt(ro
         cfg = LossConfig(rotation_loss=rotation_loss, symmetric_rotation=sym)
         losses = SEMPoseLoss(cfg, coder, C)(outputs, [target], torch.tensor(K))
         assert float(losses["loss_rot"]) < 2e-3
-
-
-def test_centerness_pose_weighting_is_the_fcos_centerness_weighted_mean():
-    outputs, target, ref = _case(9)
-    cfg = LossConfig(pose_weighting="centerness", rotation_loss="chordal")
-    losses = SEMPoseLoss(cfg, PoseCoder(), C)(outputs, [target], torch.tensor(K))
-    pos = ref["labels"] >= 0
-    b = ref["box_gt"][pos]
-    c = np.sqrt(
-        np.minimum(b[:, 0], b[:, 2])
-        / np.maximum(b[:, 0], b[:, 2])
-        * np.minimum(b[:, 1], b[:, 3])
-        / np.maximum(b[:, 1], b[:, 3])
-    )
-    w = c / c.sum()
-    assert np.ptp(w) > 0.05  # the case's boxes are off-centre by different amounts
-    diff = ref["R_pr"][pos] - ref["R_gt"][pos]
-    rot = np.sqrt(0.5 * (diff**2).sum(axis=(1, 2)))
-    np.testing.assert_allclose(float(losses["loss_rot"]), (w * rot).sum(), rtol=1e-4)
-    d = (ref["t_pr"][pos] - ref["t_gt"][pos]) / 1000.0
-    np.testing.assert_allclose(float(losses["loss_trans_z"]), 10 * (w * np.abs(d[:, 2])).sum(), rtol=1e-3)
-    np.testing.assert_allclose(
-        float(losses["loss_trans_xy"]), 10 * (w * np.linalg.norm(d[:, :2], axis=1)).sum(), rtol=1e-3
-    )
-    # the box and class terms do not change
-    plain = SEMPoseLoss(LossConfig(rotation_loss="chordal"), PoseCoder(), C)(
-        outputs, [target], torch.tensor(K)
-    )
-    for key in ("loss_cls", "loss_box"):
-        torch.testing.assert_close(losses[key], plain[key])

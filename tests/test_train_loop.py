@@ -141,17 +141,3 @@ def test_amp_resolution_on_cpu(monkeypatch) -> None:
     monkeypatch.setattr(tr, "cpu_has_native_bf16", lambda: False)
     with pytest.raises(ConfigError, match="native bf16"):
         tr.resolve_amp("bf16", cpu)
-
-
-@pytest.mark.parametrize("amp,want", [("bf16", True), ("none", False)])
-def test_channels_last_on_cpu_only_under_bf16(monkeypatch, tmp_path, amp, want) -> None:
-    from sempose.train import trainer as tr
-
-    monkeypatch.setattr(tr, "cpu_has_native_bf16", lambda: True)
-    trainer = toy_trainer(toy_config(iterations=2, amp=amp, device="cpu"), tmp_path)
-    assert trainer.channels_last is want
-    assert trainer.model.conv.weight.is_contiguous(memory_format=torch.channels_last) is want
-    res = trainer.fit()
-    assert res.status == "finished" and all(np.isfinite(res.losses))
-    off = toy_trainer(toy_config(iterations=2, amp=amp, device="cpu", channels_last=False), tmp_path / "off")
-    assert off.channels_last is False

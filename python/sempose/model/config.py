@@ -133,11 +133,7 @@ class LossConfig:
     ``rotation_loss`` (6D only): ``geodesic`` (the paper) or ``chordal`` = ‖R̂ − R‖_F / √2, which
     equals the angle to first order but has a well-defined, non-vanishing gradient for every
     error up to 180°, where the geodesic angle's gradient direction degenerates; from-scratch
-    training from a random start learns rotation much faster with it (see :mod:`sempose.model.losses`).
-    ``pose_weighting``: how the rotation and translation terms average over the positives:
-    ``uniform`` (the mean; the paper) or ``centerness`` (weighted by the FCOS centerness of the
-    point in its GT box, as FCOS weights its box loss: points near the box centre, which see
-    the object best, dominate)."""
+    training from a random start learns rotation much faster with it (see :mod:`sempose.model.losses`)."""
 
     cls: float = 1.0
     box: float = 1.0
@@ -149,7 +145,6 @@ class LossConfig:
     translation: str = "split"
     symmetric_rotation: bool = False
     rotation_loss: str = "geodesic"
-    pose_weighting: str = "uniform"
 
 
 @dataclass
@@ -244,7 +239,6 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "coder.rotation_frame": ("egocentric", "allocentric"),
     "loss.translation": ("split", "joint"),
     "loss.rotation_loss": ("geodesic", "chordal"),
-    "loss.pose_weighting": ("uniform", "centerness"),
     "assigner": ("visible_mbd", "visible_mask", "center"),
 }
 

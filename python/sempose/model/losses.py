@@ -159,15 +159,6 @@ class SEMPoseLoss:
             per_pos.append(sel)
         return torch.cat(per_pos, dim=0)
 
-    def _pose_weights(self, box_targets: Tensor) -> Tensor:
-        """Per-positive weights of the pose terms, summing to 1: uniform (the mean), or FCOS
-        centerness ``sqrt(min(l,r)/max(l,r) · min(t,b)/max(t,b))`` of the (clipped) GT box."""
-        if self.cfg.pose_weighting == "uniform":
-            return torch.full_like(box_targets[:, 0], 1.0 / box_targets.shape[0])
-        lr, tb = box_targets[:, 0::2].clamp_min(1e-6), box_targets[:, 1::2].clamp_min(1e-6)
-        c = torch.sqrt((lr.amin(-1) / lr.amax(-1)) * (tb.amin(-1) / tb.amax(-1)))
-        return c / c.sum().clamp_min(1e-12)
-
     def __call__(
         self, outputs: Mapping[str, Tensor], targets: Sequence[Mapping[str, Any]], K: Tensor
     ) -> dict[str, Tensor]:
@@ -214,7 +205,6 @@ class SEMPoseLoss:
         box_pred = self.coder.decode_boxes(outputs["bbox_regression"][pos], zero2, one)
         box_gt = self.coder.decode_boxes(tg["box_targets"][pos], zero2, one)
         losses["loss_box"] = self.cfg.box * generalized_box_iou_loss(box_pred, box_gt, reduction="mean")
-        weight = self._pose_weights(tg["box_targets"][pos])
 
         a = anchors[None].expand(bsz, -1, -1)[pos]
         s = strides[None].expand(bsz, -1)[pos].to(a.dtype)
@@ -231,15 +221,15 @@ class SEMPoseLoss:
             loss_rot = rot_fn(self.coder.decode_rotation(rot), R_gt, sym)
         else:
             loss_rot = quaternion_loss(rot, R_gt, sym)
-        losses["loss_rot"] = self.cfg.rot * (weight * loss_rot).sum()
+        losses["loss_rot"] = self.cfg.rot * loss_rot.mean()
 
         t_pred = self.coder.decode_translation(outputs["translation"][pos], a, s, k) / 1000.0
         diff = t_pred - t_gt
         if self.cfg.translation == "joint":
-            losses["loss_trans"] = self.cfg.trans_xy * (weight * _l2(diff)).sum()
+            losses["loss_trans"] = self.cfg.trans_xy * _l2(diff).mean()
         else:
-            losses["loss_trans_xy"] = self.cfg.trans_xy * (weight * _l2(diff[:, :2])).sum()
-            losses["loss_trans_z"] = self.cfg.trans_z * (weight * diff[:, 2].abs()).sum()
+            losses["loss_trans_xy"] = self.cfg.trans_xy * _l2(diff[:, :2]).mean()
+            losses["loss_trans_z"] = self.cfg.trans_z * diff[:, 2].abs().mean()
         losses["loss"] = sum(losses.values())  # type: ignore[assignment]
         return losses
 

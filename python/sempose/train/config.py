@@ -127,7 +127,7 @@ class ScheduleConfig:
     seed: int = 0
     # auto (CUDA: bf16 when supported, else fp16; CPU: none) | bf16 (CPU too, if native) | fp16 | none
     amp: str = "auto"
-    channels_last: bool = True  # on CUDA, and on the CPU with bf16 autocast
+    channels_last: bool = True  # on CUDA only
     device: str = "auto"  # auto | cpu | cuda
     log_every: int = 10  # steps between metrics.jsonl lines
     val_every: int = 1000  # steps between validations (and at the end); <= 0: only at the end

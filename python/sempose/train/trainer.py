@@ -12,8 +12,7 @@ step of the SEMPose network.
   is not cycled (AdamW betas stay as configured). Gradients are clipped at L2 norm
   ``optim.clip_grad_norm`` (after unscaling under fp16).
 - **Devices**: CUDA (AMP bf16 or fp16 with a GradScaler, channels_last) or CPU (fp32, or bf16
-  autocast with ``schedule.amp: bf16`` on CPUs with native bf16: AMX / AVX512-BF16; channels_last
-  with bf16).
+  autocast with ``schedule.amp: bf16`` on CPUs with native bf16: AMX / AVX512-BF16).
 - **DDP**: when launched by ``torchrun`` (``WORLD_SIZE > 1``) the process group is gloo on CPU,
   NCCL on CUDA; each rank reads its own shard of the sampler; rank 0 logs, validates and writes
   checkpoints.
@@ -275,15 +274,7 @@ class Trainer:
         if self.device.type == "cpu" and sc.threads:
             torch.set_num_threads(sc.threads)
         self.amp_dtype = resolve_amp(sc.amp, self.device)
-        # channels_last: on CUDA, and on the CPU under bf16 autocast, where oneDNN's bf16
-        # convolutions run on NHWC (measured on the 2-core AMX machine: a sempose-r18-cpu step at
-        # 160x120, batch 8, 282 -> 238 ms); in fp32 on the CPU the gain was small and unsteady
-        self.channels_last = bool(
-            sc.channels_last
-            and (
-                self.device.type == "cuda" or (self.device.type == "cpu" and self.amp_dtype == torch.bfloat16)
-            )
-        )
+        self.channels_last = bool(sc.channels_last and self.device.type == "cuda")
         model = model.to(self.device)
         if self.channels_last:
             model = model.to(memory_format=torch.channels_last)
