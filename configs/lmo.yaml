@@ -39,6 +39,7 @@ data:
     background_prob: 0.0              # PBR images already have random backgrounds
     scale: 0.0                    # scale/shift changes K; off to stay with the paper's fixed camera
     shift: 0.0
+    crop: null  # [w, h]: train on random windows of the input-size image
 optim:
   lr: 4.0e-4
   betas: [0.9, 0.999]

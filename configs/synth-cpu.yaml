@@ -43,6 +43,7 @@ data:
     dropout_prob: 0.0
     scale: 0.0
     shift: 0.0
+    crop: null  # [w, h]: train on random windows of the input-size image
 optim:
   lr: 1.0e-3                      # OneCycle peak (the paper: 4e-4 at batch 16 over 150 epochs)
   warmup_frac: 0.03

@@ -34,6 +34,7 @@ coder:
   rotation: 6d
   translation: offset_depth
   focal_ref: 1000.0
+  rotation_frame: egocentric    # the paper; allocentric = R relative to the viewing ray (GDR-Net)
 loss:
   cls: 1.0
   box: 1.0
