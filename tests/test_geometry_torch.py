@@ -6,6 +6,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
+from rotation_refs import ray_rotation_reference
 from sempose import geometry as g
 from sempose import geometry_torch as gt
 
@@ -105,11 +106,7 @@ def test_ray_rotation_is_the_smallest_rotation_onto_the_ray():
     t = np.column_stack([rng.uniform(-600, 600, 50), rng.uniform(-400, 400, 50), rng.uniform(50, 2000, 50)])
     t[0] = (0.0, 0.0, 700.0)  # on the optical axis: the identity
     d = t / np.linalg.norm(t, axis=1, keepdims=True)
-    axis = np.cross([0.0, 0.0, 1.0], d)
-    sin = np.linalg.norm(axis, axis=1, keepdims=True)
-    angle = np.arctan2(sin[:, 0], d[:, 2])
-    rotvec = np.where(sin > 1e-12, axis / np.maximum(sin, 1e-300), 0.0) * angle[:, None]
-    want = Rotation.from_rotvec(rotvec).as_matrix()
+    want = ray_rotation_reference(t)
     got = gt.ray_rotation(torch.from_numpy(t)).numpy()
     np.testing.assert_allclose(got, want, atol=1e-12)
     np.testing.assert_allclose(got @ np.array([0.0, 0.0, 1.0]), d, atol=1e-12)

@@ -7,6 +7,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
+from rotation_refs import ray_rotation_reference
 from sempose import InvalidInputError
 from sempose import geometry as g
 from sempose.model.coder import PoseCoder
@@ -206,11 +207,7 @@ def test_allocentric_rotation_loss_compares_the_code_with_the_ray_relative_gt(ro
     outputs, target, ref = _case(7)
     coder = PoseCoder(rotation_frame="allocentric")
     pos = ref["labels"] >= 0
-    t = ref["t_gt"][pos]
-    d = t / np.linalg.norm(t, axis=1, keepdims=True)
-    axis = np.cross([0.0, 0.0, 1.0], d)
-    sin = np.linalg.norm(axis, axis=1, keepdims=True)
-    R_ray = Rotation.from_rotvec(axis / sin * np.arctan2(sin, d[:, 2:])).as_matrix()
+    R_ray = ray_rotation_reference(ref["t_gt"][pos])
     R_allo_gt = np.transpose(R_ray, (0, 2, 1)) @ ref["R_gt"][pos]
     losses = SEMPoseLoss(LossConfig(rotation_loss=rotation_loss), coder, C)(
         outputs, [target], torch.tensor(K)

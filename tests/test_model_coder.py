@@ -7,6 +7,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
+from rotation_refs import ray_rotation_reference
 from sempose import geometry as g
 from sempose.model.coder import PoseCoder, matrix_to_quaternion
 
@@ -108,14 +109,6 @@ def test_coder_rejects_unknown_modes():
         PoseCoder(translation="polar")
 
 
-def _ray_rotation_np(t):
-    """scipy reference: rotation by acos(t̂_z) about z × t̂."""
-    d = t / np.linalg.norm(t, axis=-1, keepdims=True)
-    axis = np.cross([0.0, 0.0, 1.0], d)
-    sin = np.linalg.norm(axis, axis=-1, keepdims=True)
-    return Rotation.from_rotvec(axis / np.maximum(sin, 1e-300) * np.arctan2(sin, d[:, 2:])).as_matrix()
-
-
 @pytest.mark.parametrize("rotation", ["6d", "quat"])
 def test_allocentric_decode_applies_the_ray_of_the_predicted_translation(rotation):
     t, a, s = _points(32, 5)
@@ -128,7 +121,7 @@ def test_allocentric_decode_applies_the_ray_of_the_predicted_translation(rotatio
     _, R_allo, t_allo = allo.decode(torch.zeros(32, 4, dtype=torch.float64), code_r, code_t, T(a), T(s), T(K))
     np.testing.assert_allclose(R_ego.numpy(), R_code, atol=1e-10)
     np.testing.assert_allclose(t_allo.numpy(), t_ego.numpy(), rtol=1e-12)
-    np.testing.assert_allclose(R_allo.numpy(), _ray_rotation_np(t) @ R_code, atol=1e-10)
+    np.testing.assert_allclose(R_allo.numpy(), ray_rotation_reference(t) @ R_code, atol=1e-10)
     # the loss's target is the inverse map
     np.testing.assert_allclose(allo.rotation_target(R_allo, t_allo).numpy(), R_code, atol=1e-10)
     np.testing.assert_allclose(ego.rotation_target(R_allo, t_allo).numpy(), R_allo.numpy())
