@@ -4,7 +4,7 @@
 # (one iteration, as in the paper). The structure is the paper's; only widths and depths are
 # reduced. The demo trains it at 160x120 input (model_overrides.input_size); measured on this
 # project's 2-core machine (2 torch threads, bf16 autocast on its AMX CPU): a training step with
-# batch 8 takes about 0.43 s (about 1750 steps in the demo's 13 minutes of training).
+# batch 8 takes 0.30-0.37 s (2178-2663 steps in the demo's 13.5 minutes of training).
 # Options for other budgets: backbone.width (scaled channels), neck.levels (3 = P3-P5).
 name: sempose-r18-cpu
 objects: [1, 2, 3, 4, 5, 6, 7, 8]  # the synthetic default (sempose synth); the trainer may override
