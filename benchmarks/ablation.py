@@ -254,6 +254,12 @@ def run_spec(
     cfg["data"]["root"] = str(root)
     cfg["model_overrides"]["ablations"] = [] if row == "A0" else [row]
     cfg["schedule"]["seed"] = int(seed)
+    # learning curves on the last training scene, held out of training (never on the test split,
+    # DESIGN.md §7); data too small for two scenes (the smoke test) draws them from the test split
+    # (curves only: the final weights are evaluated, nothing is selected)
+    scenes = sorted(int(d.name) for d in (root / "train_pbr").glob("[0-9]*") if d.is_dir())
+    if len(scenes) >= 2:
+        cfg["data"]["val"].update(split="train_pbr", scenes=[scenes[-1]])
     # bf16 autocast where the CPU computes it natively (AMX / AVX512-BF16), as the demo
     cfg["schedule"]["amp"] = "bf16" if (not torch.cuda.is_available() and cpu_has_native_bf16()) else "none"
     return {
@@ -656,15 +662,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     p.add_argument("--rows", default=",".join(ROWS), help="rows to run (default all: " + ",".join(ROWS) + ")")
     p.add_argument("--seeds", type=int, default=2, help="seeds per row (default 2: seeds 0, 1)")
-    p.add_argument("--extra-seeds", type=int, default=0, metavar="N",
+    p.add_argument("--extra-seeds", type=int, default=3, metavar="N",
                    help="then up to N seeds for the rows whose AUC ADD-S change against A0 is within "
-                   "the spread (default 0: none)")  # fmt: skip
+                   "the spread (default 3; 0: none)")  # fmt: skip
     p.add_argument(
-        "--cpu-minutes", type=float, default=1.25, help="training budget per run, CPU minutes (default 1.25)"
+        "--cpu-minutes", type=float, default=7.0, help="training budget per run, CPU minutes (default 7)"
     )
     p.add_argument("--parallel", type=int, default=2, help="runs at a time (default 2)")
     p.add_argument(
-        "--val-points", type=int, default=2, help="validations per run (learning curve; default 2)"
+        "--val-points", type=int, default=4, help="validations per run (learning curve; default 4)"
     )
     p.add_argument(
         "--max-steps", type=int, default=None, help="stop each run after this many steps (smoke tests)"
