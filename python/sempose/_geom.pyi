@@ -195,6 +195,7 @@ def visibility_maps(
     k_area: int = ...,
     fill_seed: int = ...,
     num_threads: int = ...,
+    baseline: bool = ...,
 ) -> list[_BoxMapT]: ...
 def visibility_maps_batch(
     images: list[_U8],

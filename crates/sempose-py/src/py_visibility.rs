@@ -80,13 +80,14 @@ fn maps_to_py<'py>(py: Python<'py>, maps: Vec<BoxMap>) -> PyResult<Bound<'py, Py
 
 /// Visibility maps of `boxes (G, 4)` (x1, y1, x2, y2 px) of `image (H, W, 3)` uint8:
 /// a list of `(x0, y0, map (h, w) float32)` box crops (the map is zero outside).
+/// `baseline`: run the implementation before the issue-18 speed work (same values; benchmarks).
 #[pyfunction]
 #[pyo3(signature = (image, boxes, *, small_box_area = vis::DEFAULT_SMALL_BOX_AREA,
     margin = vis::DEFAULT_MARGIN, short_edge = vis::DEFAULT_SHORT_EDGE,
     blur_ksize = vis::DEFAULT_BLUR_KSIZE, blur_sigma = vis::DEFAULT_BLUR_SIGMA,
     seed_step = vis::DEFAULT_SEED_STEP, passes = vis::DEFAULT_PASSES, alpha = vis::DEFAULT_ALPHA,
     k_base = vis::DEFAULT_K_BASE, k_area = vis::DEFAULT_K_AREA, fill_seed = vis::DEFAULT_FILL_SEED,
-    num_threads = 0))]
+    num_threads = 0, baseline = false))]
 #[allow(clippy::too_many_arguments)]
 fn visibility_maps<'py>(
     py: Python<'py>,
@@ -104,6 +105,7 @@ fn visibility_maps<'py>(
     k_area: usize,
     fill_seed: u64,
     num_threads: usize,
+    baseline: bool,
 ) -> PyResult<Bound<'py, PyList>> {
     let params = mbd_params(
         small_box_area,
@@ -125,7 +127,13 @@ fn visibility_maps<'py>(
     let maps = py
         .detach(|| {
             let view = ImageView::new(data, shape[0], shape[1], "image")?;
-            vis::with_threads(num_threads, || vis::visibility_maps(&view, &bs, &params))?
+            vis::with_threads(num_threads, || {
+                if baseline {
+                    vis::visibility_maps_baseline(&view, &bs, &params)
+                } else {
+                    vis::visibility_maps(&view, &bs, &params)
+                }
+            })?
         })
         .map_err(to_py)?;
     maps_to_py(py, maps)

@@ -30,8 +30,7 @@
 //! full-image map is this crop pasted into zeros. Boxes run in parallel (rayon), and so do all
 //! boxes of all images in [`visibility_maps_batch`].
 
-#[cfg(test)]
-mod baseline;
+pub(crate) mod baseline;
 mod blur;
 mod mbd;
 mod resize;
@@ -472,6 +471,21 @@ pub fn visibility_maps(
     Ok(pbs
         .into_par_iter()
         .map(|pb| box_map(img, pb, params))
+        .collect())
+}
+
+/// [`visibility_maps`] by the implementation before the issue-18 speed work (the same values,
+/// bit for bit): the baseline that benchmarks time in the same run.
+pub fn visibility_maps_baseline(
+    img: &ImageView<'_>,
+    boxes: &[[f64; 4]],
+    params: &MbdParams,
+) -> Result<Vec<BoxMap>> {
+    params.validate()?;
+    let pbs = pixel_boxes(img, boxes)?;
+    Ok(pbs
+        .into_par_iter()
+        .map(|pb| baseline::box_map(img, pb, params))
         .collect())
 }
 

@@ -247,13 +247,13 @@ fn bench_box_stages() {
         std::hint::black_box(gaussian_blur_u8(&resized, 150, 150, 3, 9, 0.0));
     });
     time("fast_mbd (previous)", &mut || {
-        std::hint::black_box(baseline::fast_mbd_v1(&blurred, 150, 150, &seeds, 4, 2.5e-5));
+        std::hint::black_box(baseline::v1::fast_mbd_v1(&blurred, 150, 150, &seeds, 4, 2.5e-5));
     });
     time("fast_mbd", &mut || {
         std::hint::black_box(fast_mbd(&blurred, 150, 150, &seeds, 4, 2.5e-5));
     });
     assert_eq!(
-        baseline::fast_mbd_v1(&blurred, 150, 150, &seeds, 4, 2.5e-5),
+        baseline::v1::fast_mbd_v1(&blurred, 150, 150, &seeds, 4, 2.5e-5),
         fast_mbd(&blurred, 150, 150, &seeds, 4, 2.5e-5)
     );
     time("resize f32", &mut || {

@@ -1,7 +1,7 @@
-//! Bench-only copies of the previous implementations (commit 8dbf5cc) of the steps that were
-//! optimised, so that `bench_box_stages` times old and new in the same run.
+//! Bench-only copy of the FastMBD implementation before commit 81dd534 (the structure-of-arrays
+//! version), so that `bench_box_stages` times the earlier versions in the same run.
 
-use super::INITIAL_DISTANCE;
+use super::super::INITIAL_DISTANCE;
 
 /// FastMBD state, one record per pixel (array of structures: a pixel's whole state is one
 /// load / store). Seeds are kept in image coordinates for every pass: the squared seed distance is the same in the frame of
