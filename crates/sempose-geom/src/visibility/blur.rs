@@ -6,6 +6,8 @@
 /// OpenCV's `getGaussianKernel(ksize, sigma)`: its fixed tables for `sigma <= 0` and
 /// `ksize <= 9`, else `exp(−x²/2σ²)` normalised, with `σ = 0.3·((ksize − 1)·0.5 − 1) + 0.8`
 /// when `sigma <= 0`.
+use super::simd::avx2_dispatch;
+
 pub fn gaussian_kernel(ksize: usize, sigma: f64) -> Vec<f64> {
     if sigma <= 0.0 {
         let table: Option<&[f64]> = match ksize {
@@ -63,6 +65,7 @@ pub(super) fn reflect101(i: i64, n: usize) -> usize {
 // Row kernels of the fast blur. Slices as arguments: the compiler then knows they do not
 // overlap and vectorises the loops.
 
+#[inline(always)]
 fn widen(dst: &mut [u16], src: &[u8]) {
     let src = &src[..dst.len()];
     for j in 0..dst.len() {
@@ -70,6 +73,7 @@ fn widen(dst: &mut [u16], src: &[u8]) {
     }
 }
 
+#[inline(always)]
 fn scale_u16(acc: &mut [u16], p: &[u16], k: u16) {
     let p = &p[..acc.len()];
     for j in 0..acc.len() {
@@ -78,6 +82,7 @@ fn scale_u16(acc: &mut [u16], p: &[u16], k: u16) {
 }
 
 /// `acc += k·(lo + hi)`; never wraps for the kernels of [`gaussian_blur_u8_fast`].
+#[inline(always)]
 fn mac_pair_u16(acc: &mut [u16], lo: &[u16], hi: &[u16], k: u16) {
     let (lo, hi) = (&lo[..acc.len()], &hi[..acc.len()]);
     for j in 0..acc.len() {
@@ -85,6 +90,7 @@ fn mac_pair_u16(acc: &mut [u16], lo: &[u16], hi: &[u16], k: u16) {
     }
 }
 
+#[inline(always)]
 fn to_f32(dst: &mut [f32], src: &[u16]) {
     let src = &src[..dst.len()];
     for j in 0..dst.len() {
@@ -92,6 +98,7 @@ fn to_f32(dst: &mut [f32], src: &[u16]) {
     }
 }
 
+#[inline(always)]
 fn scale_f32(acc: &mut [f32], p: &[f32], k: f32, offset: f32) {
     let p = &p[..acc.len()];
     for j in 0..acc.len() {
@@ -99,6 +106,7 @@ fn scale_f32(acc: &mut [f32], p: &[f32], k: f32, offset: f32) {
     }
 }
 
+#[inline(always)]
 fn mac_pair_f32(acc: &mut [f32], u: &[f32], v: &[f32], k: f32) {
     let (u, v) = (&u[..acc.len()], &v[..acc.len()]);
     for j in 0..acc.len() {
@@ -107,6 +115,7 @@ fn mac_pair_f32(acc: &mut [f32], u: &[f32], v: &[f32], k: f32) {
 }
 
 /// `dst = acc >> 16` (`acc`: exact integers below 2²⁴).
+#[inline(always)]
 fn shift16_u8(dst: &mut [u8], acc: &[f32]) {
     let acc = &acc[..dst.len()];
     for j in 0..dst.len() {
@@ -114,58 +123,61 @@ fn shift16_u8(dst: &mut [u8], acc: &[f32]) {
     }
 }
 
-/// [`gaussian_blur_u8`] for a symmetric kernel `k` of taps summing to 256: the same integer
-/// sums, computed faster. Horizontal pass in `u16` (every partial sum is at most
-/// `255·256`, and `k[i]·(a + b) <= 128·510` for the folded off-centre taps), vertical pass in
-/// `f32`, which is exact here: every partial sum is an integer below `255·256·256 + 2¹⁵ < 2²⁴`.
-fn gaussian_blur_u8_fast(src: &[u8], h: usize, w: usize, c: usize, k: &[u32]) -> Vec<u8> {
-    let ksize = k.len();
-    let r = ksize / 2;
-    let row_len = w * c;
-    let k16: Vec<u16> = k.iter().map(|&v| v as u16).collect();
-    let kf: Vec<f32> = k.iter().map(|&v| v as f32).collect();
-    // Horizontal pass into f32 rows. (Index loops over slices cut to one length: the form
-    // the vectoriser handles.)
-    let mut tmp = vec![0.0f32; h * row_len];
-    let mut padded = vec![0u16; (w + 2 * r) * c];
-    let mut acc16 = vec![0u16; row_len];
-    let border: Vec<(usize, usize)> = (0..r)
-        .chain(r + w..w + 2 * r)
-        .map(|px| (px, reflect101(px as i64 - r as i64, w)))
-        .collect();
-    for (s, t) in src.chunks_exact(row_len).zip(tmp.chunks_exact_mut(row_len)) {
-        widen(&mut padded[r * c..(r + w) * c], s);
-        for &(px, sx) in &border {
-            for ch in 0..c {
-                padded[px * c + ch] = s[sx * c + ch] as u16;
+avx2_dispatch! {
+    /// [`gaussian_blur_u8`] for a symmetric kernel `k` of taps summing to 256: the same integer
+    /// sums, computed faster. Horizontal pass in `u16` (every partial sum is at most
+    /// `255·256`, and `k[i]·(a + b) <= 128·510` for the folded off-centre taps), vertical pass in
+    /// `f32`, which is exact here: every partial sum is an integer below `255·256·256 + 2¹⁵ < 2²⁴`.
+    #[inline(always)]
+    fn gaussian_blur_u8_fast(src: &[u8], h: usize, w: usize, c: usize, k: &[u32]) -> Vec<u8> {
+        let ksize = k.len();
+        let r = ksize / 2;
+        let row_len = w * c;
+        let k16: Vec<u16> = k.iter().map(|&v| v as u16).collect();
+        let kf: Vec<f32> = k.iter().map(|&v| v as f32).collect();
+        // Horizontal pass into f32 rows. (Index loops over slices cut to one length: the form
+        // the vectoriser handles.)
+        let mut tmp = vec![0.0f32; h * row_len];
+        let mut padded = vec![0u16; (w + 2 * r) * c];
+        let mut acc16 = vec![0u16; row_len];
+        let border: Vec<(usize, usize)> = (0..r)
+            .chain(r + w..w + 2 * r)
+            .map(|px| (px, reflect101(px as i64 - r as i64, w)))
+            .collect();
+        for (s, t) in src.chunks_exact(row_len).zip(tmp.chunks_exact_mut(row_len)) {
+            widen(&mut padded[r * c..(r + w) * c], s);
+            for &(px, sx) in &border {
+                for ch in 0..c {
+                    padded[px * c + ch] = s[sx * c + ch] as u16;
+                }
             }
+            let acc = &mut acc16[..row_len];
+            scale_u16(acc, &padded[r * c..r * c + row_len], k16[r]);
+            for (i, &ki) in k16[..r].iter().enumerate() {
+                let lo = &padded[i * c..i * c + row_len];
+                let hi = &padded[(ksize - 1 - i) * c..(ksize - 1 - i) * c + row_len];
+                mac_pair_u16(acc, lo, hi, ki);
+            }
+            to_f32(t, acc);
         }
-        let acc = &mut acc16[..row_len];
-        scale_u16(acc, &padded[r * c..r * c + row_len], k16[r]);
-        for (i, &ki) in k16[..r].iter().enumerate() {
-            let lo = &padded[i * c..i * c + row_len];
-            let hi = &padded[(ksize - 1 - i) * c..(ksize - 1 - i) * c + row_len];
-            mac_pair_u16(acc, lo, hi, ki);
+        // Vertical pass; source rows of each tap offset, reflected at the borders.
+        let rows: Vec<usize> = (0..h + 2 * r)
+            .map(|yy| reflect101(yy as i64 - r as i64, h))
+            .collect();
+        let row = |yy: usize| -> &[f32] { &tmp[rows[yy] * row_len..(rows[yy] + 1) * row_len] };
+        let mut out = vec![0u8; h * row_len];
+        let mut acc = vec![0.0f32; row_len];
+        for (y, o) in out.chunks_exact_mut(row_len).enumerate() {
+            // Padded row `y + r` is source row `y`.
+            let acc = &mut acc[..row_len];
+            scale_f32(acc, row(y + r), kf[r], 32768.0);
+            for (i, &ki) in kf[..r].iter().enumerate() {
+                mac_pair_f32(acc, row(y + i), row(y + ksize - 1 - i), ki);
+            }
+            shift16_u8(o, acc);
         }
-        to_f32(t, acc);
+        out
     }
-    // Vertical pass; source rows of each tap offset, reflected at the borders.
-    let rows: Vec<usize> = (0..h + 2 * r)
-        .map(|yy| reflect101(yy as i64 - r as i64, h))
-        .collect();
-    let row = |yy: usize| -> &[f32] { &tmp[rows[yy] * row_len..(rows[yy] + 1) * row_len] };
-    let mut out = vec![0u8; h * row_len];
-    let mut acc = vec![0.0f32; row_len];
-    for (y, o) in out.chunks_exact_mut(row_len).enumerate() {
-        // Padded row `y + r` is source row `y`.
-        let acc = &mut acc[..row_len];
-        scale_f32(acc, row(y + r), kf[r], 32768.0);
-        for (i, &ki) in kf[..r].iter().enumerate() {
-            mac_pair_f32(acc, row(y + i), row(y + ksize - 1 - i), ki);
-        }
-        shift16_u8(o, acc);
-    }
-    out
 }
 
 /// Separable Gaussian blur of an interleaved `u8` image `(h, w, c)` with OpenCV's 8-bit

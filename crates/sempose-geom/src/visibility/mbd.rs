@@ -3,6 +3,7 @@
 // Index loops over slices cut to one length are the form the vectoriser handles best here.
 #![allow(clippy::needless_range_loop)]
 
+use super::simd::avx2_dispatch;
 use super::INITIAL_DISTANCE;
 
 /// Border seeds `(x, y)` of an `h × w` crop (step 4).
@@ -100,6 +101,7 @@ struct RowMut<'a> {
 }
 
 /// Row `p` of `v` (mutable) and row `q` (shared), `p != q`, rows of `n` items.
+#[inline(always)]
 fn row_pair<T>(v: &mut [T], n: usize, p: usize, q: usize) -> (&mut [T], &[T]) {
     if q < p {
         let (a, b) = v.split_at_mut(p * n);
@@ -114,6 +116,7 @@ fn row_pair<T>(v: &mut [T], n: usize, p: usize, q: usize) -> (&mut [T], &[T]) {
 // vectorises the loops.
 
 /// Candidate max / min of one channel.
+#[inline(always)]
 fn cand_plane(ch: &mut [u8], cl: &mut [u8], nh: &[u8], nl: &[u8], im: &[u8]) {
     let n = ch.len();
     let (cl, nh, nl, im) = (&mut cl[..n], &nh[..n], &nl[..n], &im[..n]);
@@ -124,6 +127,7 @@ fn cand_plane(ch: &mut [u8], cl: &mut [u8], nh: &[u8], nl: &[u8], im: &[u8]) {
 }
 
 /// Barrier: max over the channels of max − min.
+#[inline(always)]
 fn barrier(bar: &mut [u8], h: [&[u8]; 3], l: [&[u8]; 3]) {
     let n = bar.len();
     let (h0, h1, h2) = (&h[0][..n], &h[1][..n], &h[2][..n]);
@@ -134,6 +138,7 @@ fn barrier(bar: &mut [u8], h: [&[u8]; 3], l: [&[u8]; 3]) {
 }
 
 /// `cost = lut[bar]` (a scalar look-up: cheaper than the vector division it replaces).
+#[inline(always)]
 fn lookup(cost: &mut [f64], bar: &[u8], lut: &[f64; 256]) {
     let bar = &bar[..cost.len()];
     for i in 0..cost.len() {
@@ -142,6 +147,7 @@ fn lookup(cost: &mut [f64], bar: &[u8], lut: &[f64; 256]) {
 }
 
 /// `cost += factor·((sx − x)² + (sy − y)²)`.
+#[inline(always)]
 fn add_distance(cost: &mut [f64], sx: &[f64], sy: &[f64], xs: &[f64], y: f64, factor: f64) {
     let n = cost.len();
     let (sx, sy, xs) = (&sx[..n], &sy[..n], &xs[..n]);
@@ -153,6 +159,7 @@ fn add_distance(cost: &mut [f64], sx: &[f64], sy: &[f64], xs: &[f64], y: f64, fa
 }
 
 /// Where `cost < d`: take the cost; `take` is the mask (all ones where taken).
+#[inline(always)]
 fn decide(take: &mut [u8], d: &mut [f64], cost: &[f64]) {
     let n = take.len();
     let (d, cost) = (&mut d[..n], &cost[..n]);
@@ -164,6 +171,7 @@ fn decide(take: &mut [u8], d: &mut [f64], cost: &[f64]) {
 }
 
 /// `(sx, sy) = (nsx, nsy)` where the mask `m` is all ones.
+#[inline(always)]
 fn select_seeds(sx: &mut [f64], sy: &mut [f64], nsx: &[f64], nsy: &[f64], m: &[u8]) {
     let n = sx.len();
     let (sy, nsx, nsy, m) = (&mut sy[..n], &nsx[..n], &nsy[..n], &m[..n]);
@@ -175,6 +183,7 @@ fn select_seeds(sx: &mut [f64], sy: &mut [f64], nsx: &[f64], nsy: &[f64], m: &[u
 }
 
 /// `dst = src` where the mask `m` is all ones.
+#[inline(always)]
 fn select_u8(dst: &mut [u8], src: &[u8], m: &[u8]) {
     let n = dst.len();
     let (src, m) = (&src[..n], &m[..n]);
@@ -191,6 +200,7 @@ fn select_u8(dst: &mut [u8], src: &[u8], m: &[u8]) {
 /// squared seed distance is computed in `f64`: exact (every coordinate difference is below
 /// 2²⁶, so the squares and their sum are integers below 2⁵³), hence equal to the integer sum
 /// converted, as step 5 has it.
+#[inline(always)]
 fn offer_costs(
     sc: &mut Scratch,
     nb: &Paths<'_>,
@@ -215,6 +225,7 @@ fn offer_costs(
 /// Step 1's decision: the pixels of `row` whose distance is above `sc.cost` take the offered
 /// paths (`nb`, candidates in `sc`). Branch-free (selects): the taken / refused pattern is
 /// close to random in the first passes.
+#[inline(always)]
 fn take_offers(sc: &mut Scratch, row: &mut RowMut<'_>, nb: &Paths<'_>) {
     let n = row.d.len();
     let take = &mut sc.take8[..n];
@@ -240,6 +251,7 @@ fn extend(hi: [u8; 3], lo: [u8; 3], c: [u8; 3]) -> ([u8; 3], [u8; 3], u8) {
 /// cost of the previous pixel's step-1 path; the cost is recomputed (with the table `lut` of
 /// [`barrier_cost`]) only when the previous pixel has just taken a new path.
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 fn row_scan<const REV: bool>(
     row: &mut RowMut<'_>,
     img: [&[u8]; 3],
@@ -292,6 +304,7 @@ fn row_scan<const REV: bool>(
 
 impl MbdState {
     /// Row `y`'s state, colours, the scratch and [`MbdState::xs`].
+    #[inline(always)]
     fn row_mut(&mut self, y: usize) -> (RowMut<'_>, [&[u8]; 3], &mut Scratch, &[f64]) {
         let w = self.w;
         let r = y * w..(y + 1) * w;
@@ -313,6 +326,7 @@ impl MbdState {
     }
 
     /// Step 1 of row `p`: offers of row `q`.
+    #[inline(always)]
     fn vertical_offers(&mut self, p: usize, q: usize, factor: f64, lut: &[f64; 256]) {
         let w = self.w;
         let (d, _) = row_pair(&mut self.d, w, p, q);
@@ -354,6 +368,7 @@ impl MbdState {
     }
 
     /// Steps 2–3 of row `y`.
+    #[inline(always)]
     fn scan<const REV: bool>(&mut self, y: usize, factor: f64, lut: &[f64; 256]) {
         let w = self.w;
         if w < 2 {
@@ -393,6 +408,7 @@ impl MbdState {
     /// One pass: raster (`REV = false`: rows top to bottom, pixels left to right, neighbours
     /// above then left) or inverse raster (`REV = true`: the reverse order, neighbours below
     /// then right).
+    #[inline(always)]
     fn pass<const REV: bool>(&mut self, h: usize, factor: f64, lut: &[f64; 256]) {
         for yi in 0..h {
             let y = if REV { h - 1 - yi } else { yi };
@@ -404,58 +420,60 @@ impl MbdState {
     }
 }
 
-/// FastMBD (step 5) on an interleaved RGB `u8` image `(h, w, 3)` from `seeds` `(x, y)`:
-/// the distance map `(h, w)` (unreached pixels keep [`INITIAL_DISTANCE`]). Passes alternate
-/// raster (neighbour above, then left) and inverse raster (below, then right); a pixel takes
-/// a neighbour's path when its cost is strictly lower.
-pub fn fast_mbd(
-    img: &[u8],
-    h: usize,
-    w: usize,
-    seeds: &[(usize, usize)],
-    passes: usize,
-    factor: f64,
-) -> Vec<f64> {
-    let n = h * w;
-    let plane = |c: usize| -> Vec<u8> { img.chunks_exact(3).map(|p| p[c]).collect() };
-    let planes = [plane(0), plane(1), plane(2)];
-    let row8 = || vec![0u8; w];
-    let mut st = MbdState {
-        w,
-        xs: (0..w).map(|x| x as f64).collect(),
-        d: vec![INITIAL_DISTANCE; n],
-        sx: vec![NO_SEED; n],
-        sy: vec![NO_SEED; n],
-        hi: planes.clone(),
-        lo: planes.clone(),
-        img: planes,
-        scratch: Scratch {
-            cand_hi: [row8(), row8(), row8()],
-            cand_lo: [row8(), row8(), row8()],
-            bar: row8(),
-            cost: vec![0.0; w],
-            take8: row8(),
-            left: vec![f64::INFINITY; w],
-        },
-    };
-    for &(x, y) in seeds {
-        if x < w && y < h {
-            let p = y * w + x;
-            st.d[p] = 0.0;
-            st.sx[p] = x as f64;
-            st.sy[p] = y as f64;
+avx2_dispatch! {
+    /// FastMBD (step 5) on an interleaved RGB `u8` image `(h, w, 3)` from `seeds` `(x, y)`:
+    /// the distance map `(h, w)` (unreached pixels keep [`INITIAL_DISTANCE`]). Passes alternate
+    /// raster (neighbour above, then left) and inverse raster (below, then right); a pixel takes
+    /// a neighbour's path when its cost is strictly lower.
+    pub fn fast_mbd(
+        img: &[u8],
+        h: usize,
+        w: usize,
+        seeds: &[(usize, usize)],
+        passes: usize,
+        factor: f64,
+    ) -> Vec<f64> {
+        let n = h * w;
+        let plane = |c: usize| -> Vec<u8> { img.chunks_exact(3).map(|p| p[c]).collect() };
+        let planes = [plane(0), plane(1), plane(2)];
+        let row8 = || vec![0u8; w];
+        let mut st = MbdState {
+            w,
+            xs: (0..w).map(|x| x as f64).collect(),
+            d: vec![INITIAL_DISTANCE; n],
+            sx: vec![NO_SEED; n],
+            sy: vec![NO_SEED; n],
+            hi: planes.clone(),
+            lo: planes.clone(),
+            img: planes,
+            scratch: Scratch {
+                cand_hi: [row8(), row8(), row8()],
+                cand_lo: [row8(), row8(), row8()],
+                bar: row8(),
+                cost: vec![0.0; w],
+                take8: row8(),
+                left: vec![f64::INFINITY; w],
+            },
+        };
+        for &(x, y) in seeds {
+            if x < w && y < h {
+                let p = y * w + x;
+                st.d[p] = 0.0;
+                st.sx[p] = x as f64;
+                st.sy[p] = y as f64;
+            }
         }
-    }
-    let mut lut = [0.0f64; 256];
-    for (b, v) in lut.iter_mut().enumerate() {
-        *v = barrier_cost(b as u8);
-    }
-    for pass in 0..passes {
-        if pass % 2 == 0 {
-            st.pass::<false>(h, factor, &lut);
-        } else {
-            st.pass::<true>(h, factor, &lut);
+        let mut lut = [0.0f64; 256];
+        for (b, v) in lut.iter_mut().enumerate() {
+            *v = barrier_cost(b as u8);
         }
+        for pass in 0..passes {
+            if pass % 2 == 0 {
+                st.pass::<false>(h, factor, &lut);
+            } else {
+                st.pass::<true>(h, factor, &lut);
+            }
+        }
+        st.d
     }
-    st.d
 }

@@ -34,6 +34,7 @@ pub(crate) mod baseline;
 mod blur;
 mod mbd;
 mod resize;
+mod simd;
 #[cfg(test)]
 mod tests;
 

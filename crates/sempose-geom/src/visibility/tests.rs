@@ -247,7 +247,9 @@ fn bench_box_stages() {
         std::hint::black_box(gaussian_blur_u8(&resized, 150, 150, 3, 9, 0.0));
     });
     time("fast_mbd (previous)", &mut || {
-        std::hint::black_box(baseline::v1::fast_mbd_v1(&blurred, 150, 150, &seeds, 4, 2.5e-5));
+        std::hint::black_box(baseline::v1::fast_mbd_v1(
+            &blurred, 150, 150, &seeds, 4, 2.5e-5,
+        ));
     });
     time("fast_mbd", &mut || {
         std::hint::black_box(fast_mbd(&blurred, 150, 150, &seeds, 4, 2.5e-5));
@@ -266,6 +268,9 @@ fn bench_box_stages() {
             10..210,
             10..210,
         ));
+    });
+    time("box_map (baseline)", &mut || {
+        std::hint::black_box(baseline::box_map(&view, pb, &params));
     });
     time("box_map", &mut || {
         std::hint::black_box(box_map(&view, pb, &params));
@@ -321,8 +326,13 @@ fn profile_fast_mbd() {
     let resized = resize_bilinear_u8(&crop, 220, 220, 3, 150, 150);
     let blurred = gaussian_blur_u8(&resized, 150, 150, 3, 9, 0.0);
     let seeds = border_seeds(150, 150, 3);
+    let base = std::env::var_os("SEMPOSE_PROFILE_BASELINE").is_some();
     for _ in 0..2000 {
-        std::hint::black_box(fast_mbd(&blurred, 150, 150, &seeds, 4, 2.5e-5));
+        if base {
+            std::hint::black_box(baseline::fast_mbd(&blurred, 150, 150, &seeds, 4, 2.5e-5));
+        } else {
+            std::hint::black_box(fast_mbd(&blurred, 150, 150, &seeds, 4, 2.5e-5));
+        }
     }
 }
 
@@ -341,7 +351,121 @@ fn profile_box_map() {
     let view = ImageView::new(&img, ih, iw, "img").unwrap();
     let params = MbdParams::default();
     let pb = pixel_box([100.0, 100.0, 300.0, 300.0], ih, iw, 0).unwrap();
+    // `SEMPOSE_PROFILE_BASELINE=1`: the baseline path instead.
+    let base = std::env::var_os("SEMPOSE_PROFILE_BASELINE").is_some();
     for _ in 0..2000 {
-        std::hint::black_box(box_map(&view, pb, &params));
+        if base {
+            std::hint::black_box(baseline::box_map(&view, pb, &params));
+        } else {
+            std::hint::black_box(box_map(&view, pb, &params));
+        }
     }
+}
+
+/// An RGB test image: smooth blobs (as photographs: long runs where FastMBD paths stay the
+/// same) plus noise, or a constant colour when `constant`.
+fn test_image(h: usize, w: usize, seed: u64, constant: bool) -> Vec<u8> {
+    let mut z = seed;
+    let mut next = || {
+        z = splitmix64(z);
+        z
+    };
+    if constant {
+        let v = next();
+        return (0..h * w * 3).map(|i| (v >> (8 * (i % 3))) as u8).collect();
+    }
+    let blobs: Vec<[f64; 6]> = (0..6)
+        .map(|_| {
+            let mut r = |n: u64| (next() % n) as f64;
+            [
+                r(w as u64),
+                r(h as u64),
+                5.0 + r(60),
+                r(256),
+                r(256),
+                r(256),
+            ]
+        })
+        .collect();
+    let mut img = vec![0u8; h * w * 3];
+    for y in 0..h {
+        for x in 0..w {
+            let mut c = [40.0f64, 60.0, 80.0];
+            for b in &blobs {
+                let d2 = (x as f64 - b[0]).powi(2) + (y as f64 - b[1]).powi(2);
+                if d2 < b[2] * b[2] {
+                    c = [b[3], b[4], b[5]];
+                }
+            }
+            let noise = next();
+            for k in 0..3 {
+                let v = c[k] + ((noise >> (8 * k)) & 0x1f) as f64 - 16.0;
+                img[(y * w + x) * 3 + k] = v.clamp(0.0, 255.0) as u8;
+            }
+        }
+    }
+    img
+}
+
+/// The fast per-box path gives the baseline's maps bit for bit: random boxes of many sizes
+/// (odd, tiny, thin, larger than the image, at and beyond the borders), random and constant
+/// images, default and changed parameters.
+#[test]
+fn box_map_equals_baseline() {
+    let mut z = 99u64;
+    let mut next = || {
+        z = splitmix64(z);
+        z
+    };
+    let mut checked = 0;
+    for (ih, iw, constant) in [
+        (97usize, 131usize, false),
+        (64, 64, true),
+        (203, 157, false),
+    ] {
+        let data = test_image(ih, iw, ih as u64, constant);
+        let img = ImageView::new(&data, ih, iw, "img").unwrap();
+        let mut boxes: Vec<[f64; 4]> = vec![
+            [0.0, 0.0, iw as f64, ih as f64],
+            [-20.0, -30.0, iw as f64 + 15.0, ih as f64 + 9.0],
+            [0.0, 0.0, 33.0, 31.0],
+            [iw as f64 - 41.0, ih as f64 - 37.0, iw as f64, ih as f64],
+            [2.0, 3.0, iw as f64 - 1.0, 9.5],
+            [5.0, 1.0, 8.0, ih as f64],
+            [10.3, 11.7, 10.9, 12.1],
+        ];
+        for _ in 0..14 {
+            let r = |v: u64, n: usize| {
+                (v % (n as u64 + 40)) as f64 - 20.0 + (v >> 40) as f64 / (1u64 << 24) as f64
+            };
+            let (a, b, c, d) = (next(), next(), next(), next());
+            let (x1, y1) = (r(a, iw), r(b, ih));
+            boxes.push([x1, y1, x1 + 1.0 + r(c, iw).abs(), y1 + 1.0 + r(d, ih).abs()]);
+        }
+        let params = [
+            MbdParams::default(),
+            MbdParams {
+                short_edge: 37,
+                passes: 3,
+                seed_step: 2,
+                blur_ksize: 5,
+                k_area: 1000,
+                ..MbdParams::default()
+            },
+        ];
+        for p in &params {
+            for (i, b) in boxes.iter().enumerate() {
+                let Ok(pb) = pixel_box(*b, ih, iw, i) else {
+                    continue;
+                };
+                assert_eq!(
+                    box_map(&img, pb, p),
+                    baseline::box_map(&img, pb, p),
+                    "{b:?} {p:?}"
+                );
+                checked += 1;
+            }
+        }
+    }
+    assert!(checked > 80, "{checked}");
 }

@@ -5,13 +5,15 @@
 // Verbatim copies: only the functions of the per-box path are used.
 #![allow(dead_code)]
 
-mod blur;
-mod mbd;
-mod resize;
+pub(super) mod blur;
+pub(super) mod mbd;
+pub(super) mod resize;
 #[cfg(test)]
 pub(super) mod v1;
 
 use super::{fill_colour, margin_crop, resized_size, BoxMap, ImageView, MbdParams, PixelBox};
+#[cfg(test)]
+pub(super) use mbd::fast_mbd;
 
 /// Visibility map of one box (already validated as `pb`) by the previous implementation.
 pub(super) fn box_map(img: &ImageView<'_>, pb: PixelBox, params: &MbdParams) -> BoxMap {
@@ -32,8 +34,7 @@ pub(super) fn box_map(img: &ImageView<'_>, pb: PixelBox, params: &MbdParams) -> 
     let crop = margin_crop(img, &pb, mx, my, fill);
     let (rh, rw) = resized_size(ch, cw, params.short_edge);
     let resized = resize::resize_bilinear_u8(&crop, ch, cw, 3, rh, rw);
-    let blurred =
-        blur::gaussian_blur_u8(&resized, rh, rw, 3, params.blur_ksize, params.blur_sigma);
+    let blurred = blur::gaussian_blur_u8(&resized, rh, rw, 3, params.blur_ksize, params.blur_sigma);
     let seeds = mbd::border_seeds(rh, rw, params.seed_step);
     let d = mbd::fast_mbd(
         &blurred,
