@@ -246,16 +246,38 @@ fn extend(hi: [u8; 3], lo: [u8; 3], c: [u8; 3]) -> ([u8; 3], [u8; 3], u8) {
     (m, k, bar)
 }
 
+/// Index (in `m`) of the first non-zero byte of `m` at or after `i`, eight bytes at a time.
+#[inline(always)]
+fn next_set(m: &[u8], mut i: usize) -> Option<usize> {
+    while i + 8 <= m.len() {
+        let mut b = [0u8; 8];
+        b.copy_from_slice(&m[i..i + 8]);
+        let word = u64::from_le_bytes(b);
+        if word != 0 {
+            return Some(i + (word.trailing_zeros() / 8) as usize);
+        }
+        i += 8;
+    }
+    (i..m.len()).find(|&j| m[j] != 0)
+}
+
 /// Step 3 of a row (see [`MbdState`]): each pixel, in scan order (`REV`: right to left), is
 /// offered the path of the previous one in its final state of this pass. `left[x]` is the
 /// cost of the previous pixel's step-1 path; the cost is recomputed (with the table `lut` of
 /// [`barrier_cost`]) only when the previous pixel has just taken a new path.
+///
+/// A pixel whose predecessor kept its step-1 path takes it iff `left[x] < d[x]` (`d[x]` is
+/// still its step-1 value). That test is done for the whole row first, vectorised, into the
+/// byte mask `take` (in scan order), and the scan jumps from one set byte to the next, then
+/// follows the run of pixels that each take the path of the one before: the sequential,
+/// branchy work is only where paths change (after the first passes, a minority of pixels).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn row_scan<const REV: bool>(
     row: &mut RowMut<'_>,
     img: [&[u8]; 3],
     left: &[f64],
+    take: &mut [u8],
     y: f64,
     factor: f64,
     lut: &[f64; 256],
@@ -267,37 +289,50 @@ fn row_scan<const REV: bool>(
     let (h0, h1, h2) = (&mut h0[..n], &mut h1[..n], &mut h2[..n]);
     let (l0, l1, l2) = (&mut l0[..n], &mut l1[..n], &mut l2[..n]);
     let (i0, i1, i2, left) = (&img[0][..n], &img[1][..n], &img[2][..n], &left[..n]);
-    // The previous pixel's path when the scan has just changed it.
-    let mut changed = false;
-    let (mut psx, mut psy) = (NO_SEED, NO_SEED);
-    let (mut phi, mut plo) = ([0u8; 3], [0u8; 3]);
-    for i in 1..n {
-        let (x, xp) = if REV { (n - 1 - i, n - i) } else { (i, i - 1) };
-        if changed {
+    let take = &mut take[..n];
+    // Scan position `i` is pixel `x(i)`; its predecessor is `x(i − 1)`.
+    let x_of = |i: usize| if REV { n - 1 - i } else { i };
+    take[0] = 0;
+    if REV {
+        for i in 1..n {
+            take[i] = (left[n - 1 - i] < d[n - 1 - i]) as u8;
+        }
+    } else {
+        for i in 1..n {
+            take[i] = (left[i] < d[i]) as u8;
+        }
+    }
+    let mut i = 1;
+    while let Some(j) = next_set(take, i) {
+        // Pixel `x(j)` takes its predecessor's (unchanged) path at the precomputed cost.
+        let (x, xp) = (x_of(j), x_of(j - 1));
+        let (psx, psy) = (sx[xp], sy[xp]);
+        let (mut phi, mut plo, _) = extend(
+            [h0[xp], h1[xp], h2[xp]],
+            [l0[xp], l1[xp], l2[xp]],
+            [i0[x], i1[x], i2[x]],
+        );
+        (d[x], sx[x], sy[x]) = (left[x], psx, psy);
+        (h0[x], h1[x], h2[x]) = (phi[0], phi[1], phi[2]);
+        (l0[x], l1[x], l2[x]) = (plo[0], plo[1], plo[2]);
+        // The run: each next pixel is offered the path just taken (same seed), until one
+        // refuses; the pixel after that one again has an unchanged predecessor.
+        i = j + 1;
+        while i < n {
+            let x = x_of(i);
             let (m, k, bar) = extend(phi, plo, [i0[x], i1[x], i2[x]]);
             let dx = psx - x as f64;
             let dy = psy - y;
             let cost = lut[bar as usize] + factor * (dx * dx + dy * dy);
+            i += 1;
             if cost < d[x] {
                 (d[x], sx[x], sy[x]) = (cost, psx, psy);
                 (h0[x], h1[x], h2[x]) = (m[0], m[1], m[2]);
                 (l0[x], l1[x], l2[x]) = (k[0], k[1], k[2]);
                 (phi, plo) = (m, k);
             } else {
-                changed = false;
+                break;
             }
-        } else if left[x] < d[x] {
-            (psx, psy) = (sx[xp], sy[xp]);
-            let (m, k, _) = extend(
-                [h0[xp], h1[xp], h2[xp]],
-                [l0[xp], l1[xp], l2[xp]],
-                [i0[x], i1[x], i2[x]],
-            );
-            (d[x], sx[x], sy[x]) = (left[x], psx, psy);
-            (h0[x], h1[x], h2[x]) = (m[0], m[1], m[2]);
-            (l0[x], l1[x], l2[x]) = (k[0], k[1], k[2]);
-            (phi, plo) = (m, k);
-            changed = true;
         }
     }
 }
@@ -402,7 +437,15 @@ impl MbdState {
         ];
         offer_costs(sc, &nb, timg, &xs[tgt.clone()], y as f64, factor, lut);
         sc.left[tgt.clone()].copy_from_slice(&sc.cost[..w - 1]);
-        row_scan::<REV>(&mut row, img, &sc.left, y as f64, factor, lut);
+        row_scan::<REV>(
+            &mut row,
+            img,
+            &sc.left,
+            &mut sc.take8,
+            y as f64,
+            factor,
+            lut,
+        );
     }
 
     /// One pass: raster (`REV = false`: rows top to bottom, pixels left to right, neighbours
