@@ -441,8 +441,7 @@ fn box_map(img: &ImageView<'_>, pb: PixelBox, params: &MbdParams) -> BoxMap {
         params.distance_factor(rh, rw),
     );
     // Step 6: back to the padded crop, without the margin.
-    let d32: Vec<f32> = d.iter().map(|&v| v as f32).collect();
-    let data = resize_bilinear_f32_window(&d32, rh, rw, ch, cw, my..my + h, mx..mx + w);
+    let data = resize::resize_bilinear_f64_window(&d, rh, rw, ch, cw, my..my + h, mx..mx + w);
     BoxMap {
         x0: pb.x0,
         y0: pb.y0,

@@ -106,6 +106,64 @@ avx2_dispatch! {
     }
 }
 
+/// A map value read by the float resize: `f32`, or `f64` rounded to `f32` on reading (the same
+/// values as converting the whole map first).
+trait MapValue: Copy {
+    fn f32(self) -> f32;
+}
+
+impl MapValue for f32 {
+    #[inline(always)]
+    fn f32(self) -> f32 {
+        self
+    }
+}
+
+impl MapValue for f64 {
+    #[inline(always)]
+    fn f32(self) -> f32 {
+        self as f32
+    }
+}
+
+/// [`resize_bilinear_f32_window`] of a map of `f32` or `f64` values.
+#[inline(always)]
+fn resize_window<T: MapValue>(
+    src: &[T],
+    (h, w): (usize, usize),
+    (dh, dw): (usize, usize),
+    rows: std::ops::Range<usize>,
+    cols: std::ops::Range<usize>,
+) -> Vec<f32> {
+    let ys = linear_coords(h, dh, false);
+    let (ow, oh) = (cols.len(), rows.len());
+    let mut out = vec![0.0f32; ow * oh];
+    if ow == 0 || oh == 0 {
+        return out;
+    }
+    // Coefficient table of the window's columns.
+    let xs = linear_coords(w, dw, true);
+    let xs = &xs[cols];
+    // Horizontal pass of each needed source row, once.
+    let (ylo, yhi) = (ys[rows.start].0, ys[rows.end - 1].1);
+    let mut hrows = vec![0.0f32; (yhi - ylo + 1) * ow];
+    for (y, dst) in (ylo..=yhi).zip(hrows.chunks_exact_mut(ow)) {
+        let s = &src[y * w..(y + 1) * w];
+        for (d, &(x0, x1, a)) in dst.iter_mut().zip(xs) {
+            *d = s[x0].f32() * (1.0 - a) + s[x1].f32() * a;
+        }
+    }
+    for (o, dy) in out.chunks_exact_mut(ow).zip(rows) {
+        let (y0, y1, b) = ys[dy];
+        let r0 = &hrows[(y0 - ylo) * ow..(y0 - ylo + 1) * ow];
+        let r1 = &hrows[(y1 - ylo) * ow..(y1 - ylo + 1) * ow];
+        for ((o, &v0), &v1) in o.iter_mut().zip(r0).zip(r1) {
+            *o = v0 * (1.0 - b) + v1 * b;
+        }
+    }
+    out
+}
+
 avx2_dispatch! {
     /// Bilinear resize of a single-channel `f32` map `(h, w)` to `(dh, dw)` (OpenCV convention,
     /// float weights), computing only the output window `rows × cols` (half-open ranges).
@@ -118,33 +176,22 @@ avx2_dispatch! {
         rows: std::ops::Range<usize>,
         cols: std::ops::Range<usize>,
     ) -> Vec<f32> {
-        let xs = linear_coords(w, dw, true);
-        let ys = linear_coords(h, dh, false);
-        let (ow, oh) = (cols.len(), rows.len());
-        let mut out = vec![0.0f32; ow * oh];
-        if ow == 0 || oh == 0 {
-            return out;
-        }
-        // Horizontal pass of each needed source row, once.
-        let (ylo, yhi) = (ys[rows.start].0, ys[rows.end - 1].1);
-        let mut hrows = vec![0.0f32; (yhi - ylo + 1) * ow];
-        for y in ylo..=yhi {
-            let s = &src[y * w..(y + 1) * w];
-            let dst = &mut hrows[(y - ylo) * ow..(y - ylo + 1) * ow];
-            for (d, dx) in dst.iter_mut().zip(cols.clone()) {
-                let (x0, x1, a) = xs[dx];
-                *d = s[x0] * (1.0 - a) + s[x1] * a;
-            }
-        }
-        for (oy, dy) in rows.enumerate() {
-            let (y0, y1, b) = ys[dy];
-            let r0 = &hrows[(y0 - ylo) * ow..(y0 - ylo + 1) * ow];
-            let r1 = &hrows[(y1 - ylo) * ow..(y1 - ylo + 1) * ow];
-            for ((o, &v0), &v1) in out[oy * ow..(oy + 1) * ow].iter_mut().zip(r0).zip(r1) {
-                *o = v0 * (1.0 - b) + v1 * b;
-            }
-        }
-        out
+        resize_window(src, (h, w), (dh, dw), rows, cols)
+    }
+}
+
+avx2_dispatch! {
+    /// [`resize_bilinear_f32_window`] of an `f64` map, each value rounded to `f32` as read.
+    pub(super) fn resize_bilinear_f64_window(
+        src: &[f64],
+        h: usize,
+        w: usize,
+        dh: usize,
+        dw: usize,
+        rows: std::ops::Range<usize>,
+        cols: std::ops::Range<usize>,
+    ) -> Vec<f32> {
+        resize_window(src, (h, w), (dh, dw), rows, cols)
     }
 }
 
