@@ -3,7 +3,10 @@ stdout line is the JSON summary of benchmarks/run_all.py).
 
 1. Minimum-barrier visibility of a 200×200 px box (DESIGN §4: crop 220×220 → 150×150, blur,
    4 FastMBD passes, resize back) on 640×480 images of ``sempose synth``: ms per box on ONE
-   thread (target ≤ 1 ms), and the speed-up of 2 threads over 1 on 48 boxes (target ≥ 1.7×).
+   thread (target ≤ 0.7 ms, issue 18), against the implementation before the issue-18 speed
+   work timed in the same run (``_geom.visibility_maps(..., baseline=True)``, the same maps
+   bit for bit), and the speed-up of 2 threads over 1 on 48 boxes (target ≥ 1.7×).
+   ``--quick``: only the 1-thread figures of this item (about 10 s).
 2. Full label assignment (``sempose.labels.assign_targets``, visible_mbd with the maps given)
    of a 640×480 image with 10 objects: ms per image (target ≤ 3 ms).
 3. ``sempose preprocess`` (``preprocess_split``, all cores) on a synthetic split written by
@@ -21,6 +24,7 @@ code is then judged by the fraction of that ceiling it reaches.
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import sys
@@ -80,7 +84,14 @@ def make_split(root: Path, images: int) -> None:
     )
 
 
-def main() -> int:
+BOX_TARGET_MS = 0.7
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="only the 1-thread per-box figures")
+    args = ap.parse_args(argv)
+    from sempose import _geom
     from sempose.data.bop import BopDataset
     from sempose.labels import assign_targets, preprocess_split, visibility_maps
     from sempose.labels.visibility import boxes_from_bop
@@ -89,7 +100,7 @@ def main() -> int:
     print(f"machine: {os.cpu_count()} cores, load average {load:.1f}")
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "synth"
-        make_split(root, 24)
+        make_split(root, 4 if args.quick else 24)
         split = BopDataset(root).split("test")
         ids = split.image_ids
         images = [split.rgb(s, i) for s, i in ids[:4]]
@@ -100,15 +111,55 @@ def main() -> int:
         boxes = np.concatenate([xy, xy + 200.0], axis=1)
         img = images[0]
         visibility_maps(img, boxes[:2], num_threads=1)  # warm-up (pools, caches)
-        # 1 and 2 threads interleaved, so that a burst of load on a shared machine hits both.
-        w1 = c1 = w2 = c2 = np.inf
+        img_c, boxes_c = np.ascontiguousarray(img), np.ascontiguousarray(boxes, dtype=np.float64)
+
+        def base1() -> None:
+            _geom.visibility_maps(img_c, boxes_c, num_threads=1, baseline=True)
+
+        # 1 thread, 2 threads and the baseline interleaved, so that a burst of load on a shared
+        # machine hits all of them.
+        w1 = c1 = w2 = c2 = wb = cb = np.inf
         for _ in range(15):
             bw, bc = best(lambda: visibility_maps(img, boxes, num_threads=1), 1)
             w1, c1 = min(w1, bw), min(c1, bc)
-            bw, bc = best(lambda: visibility_maps(img, boxes, num_threads=2), 1)
-            w2, c2 = min(w2, bw), min(c2, bc)
+            bw, bc = best(base1, 1)
+            wb, cb = min(wb, bw), min(cb, bc)
+            if not args.quick:
+                bw, bc = best(lambda: visibility_maps(img, boxes, num_threads=2), 1)
+                w2, c2 = min(w2, bw), min(c2, bc)
         n = len(boxes)
         ms1_wall, ms1_cpu = w1 / n * 1e3, c1 / n * 1e3
+        msb_wall, msb_cpu = wb / n * 1e3, cb / n * 1e3
+        print(
+            f"visibility 200x200 box, 1 thread: {ms1_wall:.3f} ms wall, {ms1_cpu:.3f} ms CPU per box "
+            f"(target <= {BOX_TARGET_MS} ms); baseline (before issue 18, same run) {msb_wall:.3f} ms wall, "
+            f"{msb_cpu:.3f} ms CPU -> {msb_wall / ms1_wall:.2f}x wall, {msb_cpu / ms1_cpu:.2f}x CPU"
+        )
+        box_figures = [
+            {
+                "name": "visibility 200x200 box, 1 thread (CPU)",
+                "value": round(ms1_cpu, 4),
+                "unit": "ms",
+                "baseline": round(msb_cpu, 4),
+                "baseline_name": "implementation before issue 18 (same run, same maps)",
+                "ratio": round(msb_cpu / ms1_cpu, 3),
+                "target": f"value <= {BOX_TARGET_MS}",
+                "pass": ms1_cpu <= BOX_TARGET_MS,
+            },
+            {
+                "name": "visibility 200x200 box, 1 thread (wall)",
+                "value": round(ms1_wall, 4),
+                "unit": "ms",
+                "baseline": round(msb_wall, 4),
+                "baseline_name": f"implementation before issue 18 (same run; load {load:.1f})",
+                "ratio": round(msb_wall / ms1_wall, 3),
+                "target": f"value <= {BOX_TARGET_MS}",
+                "pass": ms1_wall <= BOX_TARGET_MS,
+            },
+        ]
+        if args.quick:
+            print(json.dumps({"benchmark": "visibility", "figures": box_figures}))
+            return 0
         speed_wall = w1 / w2
         eff_cpu = c1 / c2 * 2.0  # = 2 when 2 threads do the same work per box as 1
         speed_cpu = min(eff_cpu, 2.0)
@@ -168,26 +219,7 @@ def main() -> int:
         )
 
     figures = [
-        {
-            "name": "visibility 200x200 box, 1 thread (CPU)",
-            "value": round(ms1_cpu, 4),
-            "unit": "ms",
-            "baseline": 1.0,
-            "baseline_name": "target budget",
-            "ratio": round(ms1_cpu / 1.0, 4),
-            "target": "<= 1.0",
-            "pass": ms1_cpu <= 1.0,
-        },
-        {
-            "name": "visibility 200x200 box, 1 thread (wall)",
-            "value": round(ms1_wall, 4),
-            "unit": "ms",
-            "baseline": 1.0,
-            "baseline_name": f"target budget (load {load:.1f})",
-            "ratio": round(ms1_wall, 4),
-            "target": "<= 1.0",
-            "pass": ms1_wall <= 1.0,
-        },
+        *box_figures,
         {
             "name": "visibility 2-thread speed-up (from CPU time)",
             "value": round(speed_cpu, 3),
