@@ -128,7 +128,6 @@ avx2_dispatch! {
     /// sums, computed faster. Horizontal pass in `u16` (every partial sum is at most
     /// `255·256`, and `k[i]·(a + b) <= 128·510` for the folded off-centre taps), vertical pass in
     /// `f32`, which is exact here: every partial sum is an integer below `255·256·256 + 2¹⁵ < 2²⁴`.
-    #[inline(always)]
     fn gaussian_blur_u8_fast(src: &[u8], h: usize, w: usize, c: usize, k: &[u32]) -> Vec<u8> {
         let ksize = k.len();
         let r = ksize / 2;

@@ -57,6 +57,23 @@ avx2_dispatch! {
                 (s0 * c, s1 * c, a0, a1)
             })
             .collect();
+        // For RGB rows of 2 or more pixels: each output pixel as `(o, a0, a1)`, the weighted
+        // sum of the pixels at byte offsets `o` and `o + 3`. Where OpenCV clamps at the borders
+        // (one source pixel, the other weight zero), the pair is shifted inside the row with the
+        // zero weight on the added pixel: the same integer sums.
+        let pairs3: Option<Vec<(usize, i32, i32)>> = (c == 3 && w >= 2).then(|| {
+            xs.iter()
+                .map(|&(o0, o1, a0, a1)| {
+                    if o1 == o0 + 3 {
+                        (o0, a0, a1)
+                    } else if o0 + 3 < w * 3 {
+                        (o0, a0 + a1, 0)
+                    } else {
+                        (o0 - 3, 0, a0 + a1)
+                    }
+                })
+                .collect()
+        });
         let ys = linear_coords(h, dh, false);
         let row_len = dw * c;
         // Horizontal pass of every source row that is used.
@@ -74,11 +91,12 @@ avx2_dispatch! {
             }
             let s = &src[y * w * c..(y + 1) * w * c];
             let r = &mut rows[y * row_len..(y + 1) * row_len];
-            if c == 3 {
-                for (d, &(o0, o1, a0, a1)) in r.chunks_exact_mut(3).zip(&xs) {
-                    let (p0, p1) = (&s[o0..o0 + 3], &s[o1..o1 + 3]);
+            if let Some(pairs) = &pairs3 {
+                // RGB: both source pixels of an output pixel in one 6-byte read.
+                for (d, &(o, a0, a1)) in r.chunks_exact_mut(3).zip(pairs) {
+                    let q = &s[o..o + 6];
                     for k in 0..3 {
-                        d[k] = ((p0[k] as i32 * a0 + p1[k] as i32 * a1) >> 4) as i16;
+                        d[k] = ((q[k] as i32 * a0 + q[k + 3] as i32 * a1) >> 4) as i16;
                     }
                 }
             } else {

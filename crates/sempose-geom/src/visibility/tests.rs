@@ -469,3 +469,33 @@ fn box_map_equals_baseline() {
     }
     assert!(checked > 80, "{checked}");
 }
+
+/// The RGB fast path of the 8-bit resize (pixel pairs, shifted at the borders) equals the
+/// baseline's, for up- and downscaling and widths down to 1.
+#[test]
+fn resize_u8_equals_baseline() {
+    let mut z = 5u64;
+    for (h, w, dh, dw) in [
+        (220usize, 220usize, 150usize, 150usize),
+        (3, 2, 150, 101),
+        (1, 1, 7, 9),
+        (17, 1, 150, 3),
+        (5, 3, 150, 250),
+        (151, 149, 150, 150),
+        (40, 333, 18, 150),
+    ] {
+        for c in [1usize, 3] {
+            let img: Vec<u8> = (0..h * w * c)
+                .map(|_| {
+                    z = splitmix64(z);
+                    (z & 0xff) as u8
+                })
+                .collect();
+            assert_eq!(
+                resize_bilinear_u8(&img, h, w, c, dh, dw),
+                baseline::resize::resize_bilinear_u8(&img, h, w, c, dh, dw),
+                "{h}x{w}x{c} -> {dh}x{dw}"
+            );
+        }
+    }
+}
