@@ -58,7 +58,8 @@ fn barrier_cost(b: u8) -> f64 {
 /// 3. the scan in row order ([`row_scan`]), the only sequential part: a pixel whose
 ///    predecessor kept its step-1 path compares the precomputed cost with its distance;
 ///    only after a change (the minority) is the cost computed again from the new path.
-struct MbdState {
+#[derive(Default)]
+pub(super) struct MbdState {
     w: usize,
     /// `0, 1, …, w − 1` as `f64`.
     xs: Vec<f64>,
@@ -73,6 +74,7 @@ struct MbdState {
 }
 
 /// Per-row buffers of steps 1–2 (`w` entries each).
+#[derive(Default)]
 struct Scratch {
     cand_hi: [Vec<u8>; 3],
     cand_lo: [Vec<u8>; 3],
@@ -463,60 +465,115 @@ impl MbdState {
     }
 }
 
+/// `v` set to `n` copies of `value`, reusing its memory.
+#[inline(always)]
+fn refill<T: Clone>(v: &mut Vec<T>, n: usize, value: T) {
+    v.clear();
+    v.resize(n, value);
+}
+
+/// The table of [`barrier_cost`] for every barrier value.
+fn barrier_lut() -> &'static [f64; 256] {
+    static LUT: std::sync::OnceLock<[f64; 256]> = std::sync::OnceLock::new();
+    LUT.get_or_init(|| {
+        let mut lut = [0.0f64; 256];
+        for (b, v) in lut.iter_mut().enumerate() {
+            *v = barrier_cost(b as u8);
+        }
+        lut
+    })
+}
+
+impl MbdState {
+    /// The initial state of an `h × w` run from `seeds` on the interleaved RGB image `img`.
+    #[inline(always)]
+    fn reset(&mut self, img: &[u8], h: usize, w: usize, seeds: &[(usize, usize)]) {
+        let n = h * w;
+        self.w = w;
+        self.xs.clear();
+        self.xs.extend((0..w).map(|x| x as f64));
+        refill(&mut self.d, n, INITIAL_DISTANCE);
+        refill(&mut self.sx, n, NO_SEED);
+        refill(&mut self.sy, n, NO_SEED);
+        for p in &mut self.img {
+            refill(p, n, 0);
+        }
+        let [i0, i1, i2] = &mut self.img;
+        for (((px, a), b), c) in img.chunks_exact(3).zip(i0).zip(i1).zip(i2) {
+            (*a, *b, *c) = (px[0], px[1], px[2]);
+        }
+        for c in 0..3 {
+            self.hi[c].clone_from(&self.img[c]);
+            self.lo[c].clone_from(&self.img[c]);
+        }
+        let sc = &mut self.scratch;
+        for v in sc.cand_hi.iter_mut().chain(&mut sc.cand_lo) {
+            refill(v, w, 0);
+        }
+        refill(&mut sc.bar, w, 0);
+        refill(&mut sc.take8, w, 0);
+        refill(&mut sc.cost, w, 0.0);
+        refill(&mut sc.left, w, f64::INFINITY);
+        for &(x, y) in seeds {
+            if x < w && y < h {
+                let p = y * w + x;
+                self.d[p] = 0.0;
+                self.sx[p] = x as f64;
+                self.sy[p] = y as f64;
+            }
+        }
+    }
+
+    /// The distance map of the last run, `(h, w)` row-major.
+    pub(super) fn distances(&self) -> &[f64] {
+        &self.d
+    }
+
+    /// Frees the memory of a large run (a state kept per thread should not hold on to it).
+    pub(super) fn shrink(&mut self) {
+        if self.d.capacity() > 1 << 20 {
+            *self = MbdState::default();
+        }
+    }
+}
+
 avx2_dispatch! {
-    /// FastMBD (step 5) on an interleaved RGB `u8` image `(h, w, 3)` from `seeds` `(x, y)`:
-    /// the distance map `(h, w)` (unreached pixels keep [`INITIAL_DISTANCE`]). Passes alternate
-    /// raster (neighbour above, then left) and inverse raster (below, then right); a pixel takes
-    /// a neighbour's path when its cost is strictly lower.
-    pub fn fast_mbd(
+    /// [`fast_mbd`] in the working memory `st` (reused across calls); the map is
+    /// [`MbdState::distances`].
+    pub(super) fn fast_mbd_with(
         img: &[u8],
         h: usize,
         w: usize,
         seeds: &[(usize, usize)],
         passes: usize,
         factor: f64,
-    ) -> Vec<f64> {
-        let n = h * w;
-        let plane = |c: usize| -> Vec<u8> { img.chunks_exact(3).map(|p| p[c]).collect() };
-        let planes = [plane(0), plane(1), plane(2)];
-        let row8 = || vec![0u8; w];
-        let mut st = MbdState {
-            w,
-            xs: (0..w).map(|x| x as f64).collect(),
-            d: vec![INITIAL_DISTANCE; n],
-            sx: vec![NO_SEED; n],
-            sy: vec![NO_SEED; n],
-            hi: planes.clone(),
-            lo: planes.clone(),
-            img: planes,
-            scratch: Scratch {
-                cand_hi: [row8(), row8(), row8()],
-                cand_lo: [row8(), row8(), row8()],
-                bar: row8(),
-                cost: vec![0.0; w],
-                take8: row8(),
-                left: vec![f64::INFINITY; w],
-            },
-        };
-        for &(x, y) in seeds {
-            if x < w && y < h {
-                let p = y * w + x;
-                st.d[p] = 0.0;
-                st.sx[p] = x as f64;
-                st.sy[p] = y as f64;
-            }
-        }
-        let mut lut = [0.0f64; 256];
-        for (b, v) in lut.iter_mut().enumerate() {
-            *v = barrier_cost(b as u8);
-        }
+        st: &mut MbdState,
+    ) {
+        st.reset(img, h, w, seeds);
+        let lut = barrier_lut();
         for pass in 0..passes {
             if pass % 2 == 0 {
-                st.pass::<false>(h, factor, &lut);
+                st.pass::<false>(h, factor, lut);
             } else {
-                st.pass::<true>(h, factor, &lut);
+                st.pass::<true>(h, factor, lut);
             }
         }
-        st.d
     }
+}
+
+/// FastMBD (step 5) on an interleaved RGB `u8` image `(h, w, 3)` from `seeds` `(x, y)`:
+/// the distance map `(h, w)` (unreached pixels keep [`INITIAL_DISTANCE`]). Passes alternate
+/// raster (neighbour above, then left) and inverse raster (below, then right); a pixel takes
+/// a neighbour's path when its cost is strictly lower.
+pub fn fast_mbd(
+    img: &[u8],
+    h: usize,
+    w: usize,
+    seeds: &[(usize, usize)],
+    passes: usize,
+    factor: f64,
+) -> Vec<f64> {
+    let mut st = MbdState::default();
+    fast_mbd_with(img, h, w, seeds, passes, factor, &mut st);
+    st.d
 }

@@ -44,6 +44,7 @@ pub use resize::{resize_bilinear_f32, resize_bilinear_f32_window, resize_bilinea
 
 use crate::error::{GeomError, Result};
 use rayon::prelude::*;
+use std::cell::RefCell;
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, OnceLock};
 
@@ -432,16 +433,23 @@ fn box_map(img: &ImageView<'_>, pb: PixelBox, params: &MbdParams) -> BoxMap {
     let blurred = gaussian_blur_u8(&resized, rh, rw, 3, params.blur_ksize, params.blur_sigma);
     // Steps 4–5.
     let seeds = border_seeds(rh, rw, params.seed_step);
-    let d = fast_mbd(
-        &blurred,
-        rh,
-        rw,
-        &seeds,
-        params.passes,
-        params.distance_factor(rh, rw),
-    );
-    // Step 6: back to the padded crop, without the margin.
-    let data = resize::resize_bilinear_f64_window(&d, rh, rw, ch, cw, my..my + h, mx..mx + w);
+    let factor = params.distance_factor(rh, rw);
+    // FastMBD's working memory is kept per thread (no allocation per box).
+    thread_local! {
+        static MBD: RefCell<mbd::MbdState> = RefCell::new(mbd::MbdState::default());
+    }
+    let run = |st: &mut mbd::MbdState| {
+        mbd::fast_mbd_with(&blurred, rh, rw, &seeds, params.passes, factor, st);
+        // Step 6: back to the padded crop, without the margin.
+        let d = st.distances();
+        let data = resize::resize_bilinear_f64_window(d, rh, rw, ch, cw, my..my + h, mx..mx + w);
+        st.shrink();
+        data
+    };
+    let data = MBD.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut st) => run(&mut st),
+        Err(_) => run(&mut mbd::MbdState::default()),
+    });
     BoxMap {
         x0: pb.x0,
         y0: pb.y0,

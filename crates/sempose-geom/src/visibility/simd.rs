@@ -12,6 +12,9 @@
 /// AVX2, the AVX2 copy used when the CPU supports it. Functions that the body calls must be
 /// `#[inline(always)]` to be compiled into the AVX2 copy.
 macro_rules! avx2_dispatch {
+    ($(#[$m:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $body:block) => {
+        avx2_dispatch! { $(#[$m])* $vis fn $name($($arg: $ty),*) -> () $body }
+    };
     ($(#[$m:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) -> $ret:ty $body:block) => {
         $(#[$m])*
         $vis fn $name($($arg: $ty),*) -> $ret {
