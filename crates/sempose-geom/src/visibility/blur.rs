@@ -6,6 +6,7 @@
 /// OpenCV's `getGaussianKernel(ksize, sigma)`: its fixed tables for `sigma <= 0` and
 /// `ksize <= 9`, else `exp(−x²/2σ²)` normalised, with `σ = 0.3·((ksize − 1)·0.5 − 1) + 0.8`
 /// when `sigma <= 0`.
+use super::scratch;
 use super::simd::avx2_dispatch;
 
 pub fn gaussian_kernel(ksize: usize, sigma: f64) -> Vec<f64> {
@@ -128,7 +129,15 @@ avx2_dispatch! {
     /// sums, computed faster. Horizontal pass in `u16` (every partial sum is at most
     /// `255·256`, and `k[i]·(a + b) <= 128·510` for the folded off-centre taps), vertical pass in
     /// `f32`, which is exact here: every partial sum is an integer below `255·256·256 + 2¹⁵ < 2²⁴`.
-    fn gaussian_blur_u8_fast(src: &[u8], h: usize, w: usize, c: usize, k: &[u32]) -> Vec<u8> {
+    fn gaussian_blur_u8_fast(
+        src: &[u8],
+        h: usize,
+        w: usize,
+        c: usize,
+        k: &[u32],
+        tmp: &mut Vec<f32>,
+        out: &mut Vec<u8>,
+    ) {
         let ksize = k.len();
         let r = ksize / 2;
         let row_len = w * c;
@@ -136,7 +145,7 @@ avx2_dispatch! {
         let kf: Vec<f32> = k.iter().map(|&v| v as f32).collect();
         // Horizontal pass into f32 rows. (Index loops over slices cut to one length: the form
         // the vectoriser handles.)
-        let mut tmp = vec![0.0f32; h * row_len];
+        let tmp = scratch(tmp, h * row_len);
         let mut padded = vec![0u16; (w + 2 * r) * c];
         let mut acc16 = vec![0u16; row_len];
         let border: Vec<(usize, usize)> = (0..r)
@@ -164,7 +173,7 @@ avx2_dispatch! {
             .map(|yy| reflect101(yy as i64 - r as i64, h))
             .collect();
         let row = |yy: usize| -> &[f32] { &tmp[rows[yy] * row_len..(rows[yy] + 1) * row_len] };
-        let mut out = vec![0u8; h * row_len];
+        let out = scratch(out, h * row_len);
         let mut acc = vec![0.0f32; row_len];
         for (y, o) in out.chunks_exact_mut(row_len).enumerate() {
             // Padded row `y + r` is source row `y`.
@@ -175,7 +184,6 @@ avx2_dispatch! {
             }
             shift16_u8(o, acc);
         }
-        out
     }
 }
 
@@ -190,13 +198,29 @@ pub fn gaussian_blur_u8(
     ksize: usize,
     sigma: f64,
 ) -> Vec<u8> {
+    let mut out = Vec::new();
+    gaussian_blur_u8_into(src, (h, w, c), ksize, sigma, &mut Vec::new(), &mut out);
+    out
+}
+
+/// [`gaussian_blur_u8`] of an `(h, w, c)` image into `out`, with the reused working memory
+/// `tmp` (both resized as needed; no zeroing of memory that is overwritten).
+pub(super) fn gaussian_blur_u8_into(
+    src: &[u8],
+    (h, w, c): (usize, usize, usize),
+    ksize: usize,
+    sigma: f64,
+    tmp: &mut Vec<f32>,
+    out: &mut Vec<u8>,
+) {
     let k = gaussian_kernel_u8(ksize, sigma);
     let r = ksize / 2;
     let symmetric = (0..r).all(|i| k[i] == k[ksize - 1 - i]);
     if symmetric && k.iter().sum::<u32>() == 256 {
-        return gaussian_blur_u8_fast(src, h, w, c, &k);
+        gaussian_blur_u8_fast(src, h, w, c, &k, tmp, out);
+    } else {
+        *out = gaussian_blur_u8_u32(src, h, w, c, &k);
     }
-    gaussian_blur_u8_u32(src, h, w, c, &k)
 }
 
 /// [`gaussian_blur_u8`] for any kernel: straightforward `u32` sums.

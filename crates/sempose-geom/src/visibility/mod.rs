@@ -409,6 +409,31 @@ fn margin_crop(img: &ImageView<'_>, pb: &PixelBox, mx: usize, my: usize, fill: [
     crop
 }
 
+/// Working memory of [`box_map`], kept per thread: no allocation per box (and no zeroing of
+/// memory that is overwritten).
+#[derive(Default)]
+struct BoxScratch {
+    rows: Vec<i16>,
+    resized: Vec<u8>,
+    blur_tmp: Vec<f32>,
+    blurred: Vec<u8>,
+    mbd: mbd::MbdState,
+}
+
+impl BoxScratch {
+    /// Frees the memory of a large box (a thread should not hold on to it).
+    fn shrink(&mut self) {
+        if self.blur_tmp.capacity() > 1 << 22 {
+            *self = BoxScratch::default();
+        }
+        self.mbd.shrink();
+    }
+}
+
+thread_local! {
+    static SCRATCH: RefCell<BoxScratch> = RefCell::new(BoxScratch::default());
+}
+
 /// Visibility map of one box (already validated as `pb`).
 fn box_map(img: &ImageView<'_>, pb: PixelBox, params: &MbdParams) -> BoxMap {
     let (w, h) = (pb.width(), pb.height());
@@ -427,28 +452,34 @@ fn box_map(img: &ImageView<'_>, pb: PixelBox, params: &MbdParams) -> BoxMap {
     let (cw, ch) = (w + 2 * mx, h + 2 * my);
     let fill = fill_colour(params.fill_seed, &pb);
     let crop = margin_crop(img, &pb, mx, my, fill);
-    // Step 3: resize (short edge) and blur.
     let (rh, rw) = resized_size(ch, cw, params.short_edge);
-    let resized = resize_bilinear_u8(&crop, ch, cw, 3, rh, rw);
-    let blurred = gaussian_blur_u8(&resized, rh, rw, 3, params.blur_ksize, params.blur_sigma);
-    // Steps 4–5.
     let seeds = border_seeds(rh, rw, params.seed_step);
     let factor = params.distance_factor(rh, rw);
-    // FastMBD's working memory is kept per thread (no allocation per box).
-    thread_local! {
-        static MBD: RefCell<mbd::MbdState> = RefCell::new(mbd::MbdState::default());
-    }
-    let run = |st: &mut mbd::MbdState| {
-        mbd::fast_mbd_with(&blurred, rh, rw, &seeds, params.passes, factor, st);
+    let run = |sc: &mut BoxScratch| {
+        // Step 3: resize (short edge) and blur.
+        resize::resize_bilinear_u8_into(&crop, ch, cw, 3, rh, rw, &mut sc.rows, &mut sc.resized);
+        let (ksize, sigma) = (params.blur_ksize, params.blur_sigma);
+        let (resized, tmp, blurred) = (&sc.resized, &mut sc.blur_tmp, &mut sc.blurred);
+        blur::gaussian_blur_u8_into(resized, (rh, rw, 3), ksize, sigma, tmp, blurred);
+        // Steps 4–5.
+        mbd::fast_mbd_with(
+            &sc.blurred,
+            rh,
+            rw,
+            &seeds,
+            params.passes,
+            factor,
+            &mut sc.mbd,
+        );
         // Step 6: back to the padded crop, without the margin.
-        let d = st.distances();
+        let d = sc.mbd.distances();
         let data = resize::resize_bilinear_f64_window(d, rh, rw, ch, cw, my..my + h, mx..mx + w);
-        st.shrink();
+        sc.shrink();
         data
     };
-    let data = MBD.with(|cell| match cell.try_borrow_mut() {
-        Ok(mut st) => run(&mut st),
-        Err(_) => run(&mut mbd::MbdState::default()),
+    let data = SCRATCH.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut sc) => run(&mut sc),
+        Err(_) => run(&mut BoxScratch::default()),
     });
     BoxMap {
         x0: pb.x0,
@@ -457,6 +488,17 @@ fn box_map(img: &ImageView<'_>, pb: PixelBox, params: &MbdParams) -> BoxMap {
         height: h,
         data,
     }
+}
+
+/// `v` with length `n`, its memory reused (grown, never zeroed again): the contents are
+/// stale, for buffers that are written before they are read.
+fn scratch<T: Clone + Default>(v: &mut Vec<T>, n: usize) -> &mut [T] {
+    if v.len() < n {
+        v.resize(n, T::default());
+    } else {
+        v.truncate(n);
+    }
+    v
 }
 
 /// Validates `boxes` (see [`pixel_box`]) of `img` into pixel rectangles.

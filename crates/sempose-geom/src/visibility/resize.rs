@@ -6,6 +6,7 @@
 /// to zero on the clamped index (OpenCV's horizontal pass); otherwise only the indices are
 /// clamped and the weight kept (its vertical pass) — the same value in exact arithmetic,
 /// different roundings in its 8-bit fixed point.
+use super::scratch;
 use super::simd::avx2_dispatch;
 
 #[inline(always)]
@@ -38,16 +39,18 @@ fn linear_coords(src: usize, dst: usize, clamp_weight: bool) -> Vec<(usize, usiz
 }
 
 avx2_dispatch! {
-    /// Bilinear resize of an interleaved `u8` image `(h, w, c)` to `(dh, dw, c)` with OpenCV's
-    /// `INTER_LINEAR` convention and its 8-bit fixed-point arithmetic (11-bit weights rounded half to even, as `cvRound`).
-    pub fn resize_bilinear_u8(
+    /// [`resize_bilinear_u8`] into `out`, with the reused working memory `rows` (both resized
+    /// as needed; no zeroing of memory that is overwritten).
+    pub(super) fn resize_bilinear_u8_into(
         src: &[u8],
         h: usize,
         w: usize,
         c: usize,
         dh: usize,
         dw: usize,
-    ) -> Vec<u8> {
+        rows: &mut Vec<i16>,
+        out: &mut Vec<u8>,
+    ) {
         const SCALE: f32 = 2048.0;
         let xs: Vec<(usize, usize, i32, i32)> = linear_coords(w, dw, true)
             .into_iter()
@@ -84,7 +87,8 @@ avx2_dispatch! {
         }
         // Stored as `sum >> 4` (OpenCV's vertical step only uses that; it fits i16:
         // 255·2048 >> 4 = 32640).
-        let mut rows = vec![0i16; h * row_len];
+        // (Rows that are not used are not written, nor read.)
+        let rows = scratch(rows, h * row_len);
         for y in 0..h {
             if !used[y] {
                 continue;
@@ -107,7 +111,7 @@ avx2_dispatch! {
                 }
             }
         }
-        let mut out = vec![0u8; dh * row_len];
+        let out = scratch(out, dh * row_len);
         for (dy, &(s0, s1, b)) in ys.iter().enumerate() {
             let b1 = (b * SCALE).round_ties_even() as i32;
             let b0 = ((1.0 - b) * SCALE).round_ties_even() as i32;
@@ -120,8 +124,23 @@ avx2_dispatch! {
                 *ov = ((v + 2) >> 2).clamp(0, 255) as u8;
             }
         }
-        out
     }
+}
+
+/// Bilinear resize of an interleaved `u8` image `(h, w, c)` to `(dh, dw, c)` with OpenCV's
+/// `INTER_LINEAR` convention and its 8-bit fixed-point arithmetic (11-bit weights rounded half
+/// to even, as `cvRound`).
+pub fn resize_bilinear_u8(
+    src: &[u8],
+    h: usize,
+    w: usize,
+    c: usize,
+    dh: usize,
+    dw: usize,
+) -> Vec<u8> {
+    let mut out = Vec::new();
+    resize_bilinear_u8_into(src, h, w, c, dh, dw, &mut Vec::new(), &mut out);
+    out
 }
 
 /// A map value read by the float resize: `f32`, or `f64` rounded to `f32` on reading (the same
