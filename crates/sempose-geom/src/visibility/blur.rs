@@ -124,6 +124,40 @@ fn shift16_u8(dst: &mut [u8], acc: &[f32]) {
     }
 }
 
+/// The 9-tap horizontal step in one loop (the default kernel; no accumulator row in
+/// memory): `t = k[4]·p[4] + Σ k[i]·(p[i] + p[8 − i])` in `u16`, the same sums as
+/// [`scale_u16`] and [`mac_pair_u16`] (integers, never wrapping), as `f32`.
+#[inline(always)]
+fn row9_u16(t: &mut [f32], p: [&[u16]; 9], k: [u16; 5]) {
+    let n = t.len();
+    let [p0, p1, p2, p3, p4, p5, p6, p7, p8] = p.map(|r| &r[..n]);
+    for j in 0..n {
+        let a = k[4]
+            .wrapping_mul(p4[j])
+            .wrapping_add(k[0].wrapping_mul(p0[j].wrapping_add(p8[j])))
+            .wrapping_add(k[1].wrapping_mul(p1[j].wrapping_add(p7[j])))
+            .wrapping_add(k[2].wrapping_mul(p2[j].wrapping_add(p6[j])))
+            .wrapping_add(k[3].wrapping_mul(p3[j].wrapping_add(p5[j])));
+        t[j] = a as f32;
+    }
+}
+
+/// The 9-tap vertical step in one loop: the sums of [`scale_f32`] and [`mac_pair_f32`]
+/// (exact integers below 2²⁴ in `f32`, in the same order), then [`shift16_u8`].
+#[inline(always)]
+fn row9_f32(o: &mut [u8], r: [&[f32]; 9], k: [f32; 5]) {
+    let n = o.len();
+    let [r0, r1, r2, r3, r4, r5, r6, r7, r8] = r.map(|v| &v[..n]);
+    for j in 0..n {
+        let mut a = 32768.0 + k[4] * r4[j];
+        a += k[0] * (r0[j] + r8[j]);
+        a += k[1] * (r1[j] + r7[j]);
+        a += k[2] * (r2[j] + r6[j]);
+        a += k[3] * (r3[j] + r5[j]);
+        o[j] = ((a as i32) >> 16) as u8;
+    }
+}
+
 avx2_dispatch! {
     /// [`gaussian_blur_u8`] for a symmetric kernel `k` of taps summing to 256: the same integer
     /// sums, computed faster. Horizontal pass in `u16` (every partial sum is at most
@@ -159,6 +193,12 @@ avx2_dispatch! {
                     padded[px * c + ch] = s[sx * c + ch] as u16;
                 }
             }
+            if r == 4 {
+                let tap = |i: usize| &padded[i * c..i * c + row_len];
+                let taps = [tap(0), tap(1), tap(2), tap(3), tap(4), tap(5), tap(6), tap(7), tap(8)];
+                row9_u16(t, taps, [k16[0], k16[1], k16[2], k16[3], k16[4]]);
+                continue;
+            }
             let acc = &mut acc16[..row_len];
             scale_u16(acc, &padded[r * c..r * c + row_len], k16[r]);
             for (i, &ki) in k16[..r].iter().enumerate() {
@@ -177,6 +217,21 @@ avx2_dispatch! {
         let mut acc = vec![0.0f32; row_len];
         for (y, o) in out.chunks_exact_mut(row_len).enumerate() {
             // Padded row `y + r` is source row `y`.
+            if r == 4 {
+                let taps = [
+                    row(y),
+                    row(y + 1),
+                    row(y + 2),
+                    row(y + 3),
+                    row(y + 4),
+                    row(y + 5),
+                    row(y + 6),
+                    row(y + 7),
+                    row(y + 8),
+                ];
+                row9_f32(o, taps, [kf[0], kf[1], kf[2], kf[3], kf[4]]);
+                continue;
+            }
             let acc = &mut acc[..row_len];
             scale_f32(acc, row(y + r), kf[r], 32768.0);
             for (i, &ki) in kf[..r].iter().enumerate() {
