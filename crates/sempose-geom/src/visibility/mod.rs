@@ -368,9 +368,23 @@ pub fn resized_size(ch: usize, cw: usize, short_edge: usize) -> (usize, usize) {
 /// The box `pb` with `mx` / `my` margin pixels on each side (step 2), row-major `(ch, cw, 3)`;
 /// pixels outside the image take `fill`.
 fn margin_crop(img: &ImageView<'_>, pb: &PixelBox, mx: usize, my: usize, fill: [u8; 3]) -> Vec<u8> {
+    let mut crop = Vec::new();
+    margin_crop_into(img, pb, mx, my, fill, &mut crop);
+    crop
+}
+
+/// [`margin_crop`] into `out` (its memory reused; every byte is written).
+fn margin_crop_into(
+    img: &ImageView<'_>,
+    pb: &PixelBox,
+    mx: usize,
+    my: usize,
+    fill: [u8; 3],
+    out: &mut Vec<u8>,
+) {
     let (w, h) = (pb.width(), pb.height());
     let (cw, ch) = (w + 2 * mx, h + 2 * my);
-    let mut crop = vec![0u8; cw * ch * 3];
+    let crop = scratch(out, cw * ch * 3);
     let ox = pb.x0 as i64 - mx as i64;
     let oy = pb.y0 as i64 - my as i64;
     // Columns of the crop inside the image: `cx_lo .. cx_hi`.
@@ -406,7 +420,6 @@ fn margin_crop(img: &ImageView<'_>, pb: &PixelBox, mx: usize, my: usize, fill: [
             row[cx * 3..cx * 3 + 3].copy_from_slice(&v);
         }
     }
-    crop
 }
 
 /// Working memory of [`box_map`], kept per thread: no allocation per box (and no zeroing of
@@ -418,6 +431,8 @@ struct BoxScratch {
     blur_tmp: Vec<f32>,
     blurred: Vec<u8>,
     mbd: mbd::MbdState,
+    hrows: Vec<f32>,
+    crop: Vec<u8>,
 }
 
 impl BoxScratch {
@@ -451,13 +466,14 @@ fn box_map(img: &ImageView<'_>, pb: PixelBox, params: &MbdParams) -> BoxMap {
     let my = (params.margin * h as f64).ceil() as usize;
     let (cw, ch) = (w + 2 * mx, h + 2 * my);
     let fill = fill_colour(params.fill_seed, &pb);
-    let crop = margin_crop(img, &pb, mx, my, fill);
     let (rh, rw) = resized_size(ch, cw, params.short_edge);
     let seeds = border_seeds(rh, rw, params.seed_step);
     let factor = params.distance_factor(rh, rw);
     let run = |sc: &mut BoxScratch| {
+        margin_crop_into(img, &pb, mx, my, fill, &mut sc.crop);
         // Step 3: resize (short edge) and blur.
-        resize::resize_bilinear_u8_into(&crop, ch, cw, 3, rh, rw, &mut sc.rows, &mut sc.resized);
+        let crop = &sc.crop;
+        resize::resize_bilinear_u8_into(crop, ch, cw, 3, rh, rw, &mut sc.rows, &mut sc.resized);
         let (ksize, sigma) = (params.blur_ksize, params.blur_sigma);
         let (resized, tmp, blurred) = (&sc.resized, &mut sc.blur_tmp, &mut sc.blurred);
         blur::gaussian_blur_u8_into(resized, (rh, rw, 3), ksize, sigma, tmp, blurred);
@@ -473,7 +489,8 @@ fn box_map(img: &ImageView<'_>, pb: PixelBox, params: &MbdParams) -> BoxMap {
         );
         // Step 6: back to the padded crop, without the margin.
         let d = sc.mbd.distances();
-        let data = resize::resize_bilinear_f64_window(d, rh, rw, ch, cw, my..my + h, mx..mx + w);
+        let (rows, cols) = (my..my + h, mx..mx + w);
+        let data = resize::resize_bilinear_f64_window(d, rh, rw, ch, cw, rows, cols, &mut sc.hrows);
         sc.shrink();
         data
     };

@@ -171,32 +171,32 @@ fn resize_window<T: MapValue>(
     (dh, dw): (usize, usize),
     rows: std::ops::Range<usize>,
     cols: std::ops::Range<usize>,
+    hrows: &mut Vec<f32>,
 ) -> Vec<f32> {
     let ys = linear_coords(h, dh, false);
     let (ow, oh) = (cols.len(), rows.len());
-    let mut out = vec![0.0f32; ow * oh];
     if ow == 0 || oh == 0 {
-        return out;
+        return vec![0.0f32; ow * oh];
     }
+    // Written row by row (not zeroed first).
+    let mut out = Vec::with_capacity(ow * oh);
     // Coefficient table of the window's columns.
     let xs = linear_coords(w, dw, true);
     let xs = &xs[cols];
     // Horizontal pass of each needed source row, once.
     let (ylo, yhi) = (ys[rows.start].0, ys[rows.end - 1].1);
-    let mut hrows = vec![0.0f32; (yhi - ylo + 1) * ow];
+    let hrows = scratch(hrows, (yhi - ylo + 1) * ow);
     for (y, dst) in (ylo..=yhi).zip(hrows.chunks_exact_mut(ow)) {
         let s = &src[y * w..(y + 1) * w];
         for (d, &(x0, x1, a)) in dst.iter_mut().zip(xs) {
             *d = s[x0].f32() * (1.0 - a) + s[x1].f32() * a;
         }
     }
-    for (o, dy) in out.chunks_exact_mut(ow).zip(rows) {
+    for dy in rows {
         let (y0, y1, b) = ys[dy];
         let r0 = &hrows[(y0 - ylo) * ow..(y0 - ylo + 1) * ow];
         let r1 = &hrows[(y1 - ylo) * ow..(y1 - ylo + 1) * ow];
-        for ((o, &v0), &v1) in o.iter_mut().zip(r0).zip(r1) {
-            *o = v0 * (1.0 - b) + v1 * b;
-        }
+        out.extend(r0.iter().zip(r1).map(|(&v0, &v1)| v0 * (1.0 - b) + v1 * b));
     }
     out
 }
@@ -213,12 +213,13 @@ avx2_dispatch! {
         rows: std::ops::Range<usize>,
         cols: std::ops::Range<usize>,
     ) -> Vec<f32> {
-        resize_window(src, (h, w), (dh, dw), rows, cols)
+        resize_window(src, (h, w), (dh, dw), rows, cols, &mut Vec::new())
     }
 }
 
 avx2_dispatch! {
-    /// [`resize_bilinear_f32_window`] of an `f64` map, each value rounded to `f32` as read.
+    /// [`resize_bilinear_f32_window`] of an `f64` map, each value rounded to `f32` as read;
+    /// `hrows`: reused working memory.
     pub(super) fn resize_bilinear_f64_window(
         src: &[f64],
         h: usize,
@@ -227,8 +228,9 @@ avx2_dispatch! {
         dw: usize,
         rows: std::ops::Range<usize>,
         cols: std::ops::Range<usize>,
+        hrows: &mut Vec<f32>,
     ) -> Vec<f32> {
-        resize_window(src, (h, w), (dh, dw), rows, cols)
+        resize_window(src, (h, w), (dh, dw), rows, cols, hrows)
     }
 }
 
