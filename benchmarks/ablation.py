@@ -556,6 +556,49 @@ def markdown(
     return "\n".join(lines)
 
 
+def short_table(summary: Mapping[str, Any]) -> str:
+    """The README's table: per row seeds, steps, the four paper columns as mean ± spread (paper),
+    and the change of AUC ADD-S against A0 with whether it exceeds the seed spread."""
+    fmts = (".1f", ".1f", ".2f", ".1f")
+    lines = [
+        "| row | seeds | steps | AUC ADD-S (paper) | AUC ADD(-S) (paper) | te (cm) (paper) | re (°) (paper) "
+        "| Δ AUC ADD-S vs A0 |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for row, info in summary.items():
+        cells = [row, str(len(info["seeds"])), f"{info['steps']:.0f}"]
+        for key, f in zip(PAPER_KEYS, fmts, strict=True):
+            c = info["columns"][key]
+            paper = PAPER[row][PAPER_KEYS.index(key)]
+            cells.append(f"{_fmt(c['mean'], f)} ± {_fmt(c['spread'], f)} ({_fmt(paper, f)})")
+        c = info["columns"]["auc_adds_vocap"]
+        if row == "A0" or c.get("delta") is None:
+            cells.append("—")
+        elif c["exceeds"] is None:
+            cells.append(f"{c['delta']:+.1f} (1 seed)")
+        elif c["exceeds"]:
+            way = "the paper's way" if c["paper_way"] else "against the paper"
+            cells.append(f"**{c['delta']:+.1f}** (beyond the spread, {way})")
+        else:
+            cells.append(f"{c['delta']:+.1f} (within the spread)")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def fill_block(path: Path, name: str, text: str) -> bool:
+    """Replace what lies between ``<!-- NAME -->`` and ``<!-- /NAME -->`` in ``path`` (a docs page
+    or the README) by ``text``; False (and nothing written) when the markers are missing."""
+    if not path.is_file():
+        return False
+    doc = path.read_text()
+    start, end = f"<!-- {name} -->", f"<!-- /{name} -->"
+    i, j = doc.find(start), doc.find(end)
+    if i < 0 or j < i:
+        return False
+    atomic_write(path, doc[: i + len(start)] + "\n" + text.strip("\n") + "\n" + doc[j:])
+    return True
+
+
 def train_losses(run_dir: Path) -> list[tuple[int, float]]:
     """``(step, loss)`` of the training log of a run (every ``log_every`` steps)."""
     path = run_dir / "train" / "metrics.jsonl"
@@ -595,14 +638,15 @@ def plot_curves(results: Sequence[Mapping[str, Any]], path: Path, runs_dir: Path
         for ax, key in zip(axes[1:], ("auc_adds_vocap", "add_or_adds_recall_0.1d"), strict=True):
             y = [p.get(key) if p.get(key) is not None else float("nan") for p in pts]
             ax.plot(x, y, color=colors[r["row"]], marker="o", lw=1, label=label)
-    names = ("training loss", "AUC ADD-S (VOCap), validation subset", "ADD(-S) 0.1d (%), validation subset")
+    names = ("training loss", "AUC ADD-S (VOCap), validation", "ADD(-S) 0.1d (%), validation")
     for ax, name in zip(axes, names, strict=True):
         ax.set_xlabel("training CPU minutes")
         ax.set_ylabel(name)
         ax.grid(alpha=0.3)
     axes[0].set_yscale("log")
     axes[1].legend(ncol=2, fontsize=8)
-    fig.suptitle("Ablation runs (one line per seed; validation on 24 test images during training)")
+    fig.suptitle("Ablation runs (one line per seed; validation during training on 24 images of a held-out "
+                 "training scene)")
     fig.tight_layout()
     tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
     fig.savefig(tmp, dpi=80)
@@ -622,7 +666,13 @@ def machine() -> str:
     return f"{model}, {os.cpu_count()} cores"
 
 
-def write_outputs(out: Path, docs: Path | None, results: list[dict[str, Any]], meta: dict[str, Any]) -> None:
+def write_outputs(
+    out: Path,
+    docs: Path | None,
+    results: list[dict[str, Any]],
+    meta: dict[str, Any],
+    readme: Path | None = None,
+) -> None:
     summary = summarize(results)
     specs = {}
     for r in results:
@@ -641,6 +691,11 @@ def write_outputs(out: Path, docs: Path | None, results: list[dict[str, Any]], m
         atomic_write(docs / "ablation_table.md", md)
         shutil.copyfile(out / "ablation_curves.png", docs / ".ablation_curves.tmp.png")
         os.replace(docs / ".ablation_curves.tmp.png", docs / "ablation_curves.png")
+        # the full table inside docs/ablation.md (everything after its title line)
+        table = md.split("\n", 2)[2].replace("\n## Every run", "\n### Every run")
+        fill_block(docs / "ablation.md", "TABLE", table)
+    if readme is not None and not fill_block(readme, "ABLATION_SHORT", short_table(summary)):
+        _log(f"{readme}: no <!-- ABLATION_SHORT --> block, README not updated")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -658,7 +713,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--out", default="runs/ablation", help="output folder (default runs/ablation)")
     p.add_argument("--data", default=None, help="dataset folder (default <out>/data)")
     p.add_argument(
-        "--docs", default=None, help="also copy ablation.json / ablation_table.md / the curves here"
+        "--docs", default=None,
+        help="also copy ablation.json / ablation_table.md / the curves here, and fill the table of "
+        "DOCS/ablation.md",
+    )  # fmt: skip
+    p.add_argument(
+        "--readme", default=None, help="also fill the <!-- ABLATION_SHORT --> table of this README"
     )
     p.add_argument("--rows", default=",".join(ROWS), help="rows to run (default all: " + ",".join(ROWS) + ")")
     p.add_argument("--seeds", type=int, default=2, help="seeds per row (default 2: seeds 0, 1)")
@@ -702,6 +762,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.data_only:
         return 0
     docs = Path(args.docs) if args.docs else None
+    readme = Path(args.readme) if args.readme else None
     cmd = "python benchmarks/ablation.py " + " ".join(
         a for a in (argv if argv is not None else sys.argv[1:]) if a != "--report"
     )
@@ -753,7 +814,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             if sp.is_file() and rp.is_file() and json.loads(sp.read_text()) == spec:
                 results.append(json.loads(rp.read_text()))
         if results:
-            write_outputs(out, docs, results, meta)
+            write_outputs(out, docs, results, meta, readme)
         _log(f"report: {len(results)} finished runs")
         return 0 if results else 1
     while queue or running:
@@ -775,7 +836,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             proc = subprocess.Popen(cmd_w, stdout=log, stderr=subprocess.STDOUT, env=_env())
             running.append((row, seed, rdir, proc, log))
         if results and not running:
-            write_outputs(out, docs, results, meta)
+            write_outputs(out, docs, results, meta, readme)
         if running:
             time.sleep(2.0)
         for item in list(running):
@@ -790,7 +851,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 o = r["overall"]
                 _log(f"{row} seed {seed}: {r['steps']} steps, AUC ADD-S {o.get('auc_adds_vocap')}, "
                      f"ADD(-S) {o.get('add_or_adds_recall_0.1d')}")  # fmt: skip
-                write_outputs(out, docs, results, meta)
+                write_outputs(out, docs, results, meta, readme)
             else:
                 failed.append(f"{row}-s{seed}")
                 _log(f"{row} seed {seed}: FAILED (rc {proc.returncode}), see {rdir / 'log.txt'}")
@@ -804,7 +865,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             if queue:
                 _log(f"extra seeds for {sorted({r for r, _ in queue})}")
     if results:
-        write_outputs(out, docs, results, meta)
+        write_outputs(out, docs, results, meta, readme)
     if failed:
         _log(f"failed runs: {failed}")
         return 1

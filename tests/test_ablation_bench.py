@@ -79,6 +79,24 @@ def test_summary_mean_spread_delta_and_verdict_match_numpy():
     table = [ln for ln in md.splitlines() if ln.startswith("| B0")][0]
     assert "41.0 ± 1.0" in table and "85.7" in table and "**-11.0** ✓" in table
     assert sum(ln.startswith("| C1 | ") for ln in md.splitlines()) == 3  # every run listed
+    # the README's short table: verdict per row, and a one-seed row is never called "within"
+    results.append(_run("E0", 0, 30.0, 9.0))
+    short = {ln.split(" | ")[0][2:]: ln for ln in ab.short_table(ab.summarize(results)).splitlines()[2:]}
+    assert list(short) == ["A0", "B0", "C1", "C2", "E0"]
+    assert "41.0 ± 1.0 (85.7)" in short["B0"]
+    assert "**-11.0** (beyond the spread, the paper's way)" in short["B0"]
+    assert short["C1"].endswith("+1.0 (within the spread) |") and short["E0"].endswith("-22.0 (1 seed) |")
+
+
+def test_fill_block_replaces_only_between_markers(tmp_path):
+    ab = load("ablation")
+    page = tmp_path / "README.md"
+    page.write_text("# T\n\nbefore\n<!-- ABLATION_SHORT -->\nold\ntable\n<!-- /ABLATION_SHORT -->\nafter\n")
+    assert ab.fill_block(page, "ABLATION_SHORT", "| new |")
+    want = "# T\n\nbefore\n<!-- ABLATION_SHORT -->\n| new |\n<!-- /ABLATION_SHORT -->\nafter\n"
+    assert page.read_text() == want
+    assert not ab.fill_block(page, "TABLE", "x")  # no such markers: untouched
+    assert not ab.fill_block(tmp_path / "missing.md", "TABLE", "x")
 
 
 def test_ablation_runner_end_to_end_and_reuses_finished_runs(tmp_path, capsys):
