@@ -115,12 +115,20 @@ fn mac_pair_f32(acc: &mut [f32], u: &[f32], v: &[f32], k: f32) {
     }
 }
 
+/// `a >> 16` of an exact integer `0 <= a < 2²⁴` held in `f32`, without a float-to-integer
+/// cast (Rust's saturating `as` does not vectorise): `a / 2¹⁶` is exact, its floor an integer
+/// below 256, and adding 2²³ puts that integer in the low mantissa bits.
+#[inline(always)]
+fn shift16(a: f32) -> u8 {
+    ((a * (1.0 / 65536.0)).floor() + 8_388_608.0).to_bits() as u8
+}
+
 /// `dst = acc >> 16` (`acc`: exact integers below 2²⁴).
 #[inline(always)]
 fn shift16_u8(dst: &mut [u8], acc: &[f32]) {
     let acc = &acc[..dst.len()];
     for j in 0..dst.len() {
-        dst[j] = ((acc[j] as i32) >> 16) as u8;
+        dst[j] = shift16(acc[j]);
     }
 }
 
@@ -154,7 +162,7 @@ fn row9_f32(o: &mut [u8], r: [&[f32]; 9], k: [f32; 5]) {
         a += k[1] * (r1[j] + r7[j]);
         a += k[2] * (r2[j] + r6[j]);
         a += k[3] * (r3[j] + r5[j]);
-        o[j] = ((a as i32) >> 16) as u8;
+        o[j] = shift16(a);
     }
 }
 
