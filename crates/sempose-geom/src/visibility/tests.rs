@@ -203,7 +203,7 @@ fn margin_crop_matches_pixelwise() {
     }
 }
 
-/// Timing of the stages of one 200×200 box (`cargo test --release -p sempose-geom
+/// Timing of the stages of one 200×200 box, the baseline's and the current ones (`cargo test --release -p sempose-geom
 /// bench_box_stages -- --ignored --nocapture`); not an assertion.
 #[test]
 #[ignore]
@@ -236,10 +236,48 @@ fn bench_box_stages() {
     let resized = resize_bilinear_u8(&crop, 220, 220, 3, 150, 150);
     let blurred = gaussian_blur_u8(&resized, 150, 150, 3, 9, 0.0);
     let seeds = border_seeds(150, 150, 3);
-    let d: Vec<f32> = fast_mbd(&blurred, 150, 150, &seeds, 4, 0.1 * 0.1 / 400.0)
-        .iter()
-        .map(|&v| v as f32)
-        .collect();
+    let d64 = fast_mbd(&blurred, 150, 150, &seeds, 4, 0.1 * 0.1 / 400.0);
+    let d: Vec<f32> = d64.iter().map(|&v| v as f32).collect();
+    time("baseline resize u8", &mut || {
+        std::hint::black_box(baseline::resize::resize_bilinear_u8(
+            &crop, 220, 220, 3, 150, 150,
+        ));
+    });
+    time("baseline blur", &mut || {
+        std::hint::black_box(baseline::blur::gaussian_blur_u8(
+            &resized, 150, 150, 3, 9, 0.0,
+        ));
+    });
+    time("baseline fast_mbd", &mut || {
+        std::hint::black_box(baseline::fast_mbd(&blurred, 150, 150, &seeds, 4, 2.5e-5));
+    });
+    time(
+        "baseline resize f32 (with the f64 -> f32 copy)",
+        &mut || {
+            let d32: Vec<f32> = d64.iter().map(|&v| v as f32).collect();
+            std::hint::black_box(baseline::resize::resize_bilinear_f32_window(
+                &d32,
+                150,
+                150,
+                220,
+                220,
+                10..210,
+                10..210,
+            ));
+        },
+    );
+    time("resize f64 -> f32", &mut || {
+        std::hint::black_box(resize::resize_bilinear_f64_window(
+            &d64,
+            150,
+            150,
+            220,
+            220,
+            10..210,
+            10..210,
+            &mut Vec::new(),
+        ));
+    });
     time("resize u8", &mut || {
         std::hint::black_box(resize_bilinear_u8(&crop, 220, 220, 3, 150, 150));
     });
