@@ -39,29 +39,16 @@ const DIRECT_MAX_SYMS: usize = 4;
 
 /// One object model. Only the points are prepared on construction (checked and copied);
 /// what a metric needs beyond them is built on its first use and kept: ADD and the
-/// reprojection error need nothing, ADD-S a Morton order and a k-d tree, MSSD/MSPD with many
-/// symmetries a far-first order.
+/// reprojection error need nothing, ADD-S a k-d tree, MSSD/MSPD with many symmetries a
+/// far-first order.
 pub struct Model {
     /// Points in the given order (ADD, reprojection, MSSD/MSPD with few symmetries).
     points: Vec<Vector3<f64>>,
-    /// The points in a spatially coherent (Morton) order: the ADD-S queries.
-    morton: OnceLock<Vec<Vector3<f64>>>,
     /// The points sorted by distance from the model origin, farthest first (pruned MSSD/MSPD).
     far: OnceLock<Vec<Vector3<f64>>>,
     /// Bounding-box k-d tree on the model points, built on first use of ADD-S.
     tree: OnceLock<NnTree>,
     syms: Vec<Symmetry>,
-}
-
-fn morton_key(p: &Vector3<f64>, lo: &Vector3<f64>, scale: &Vector3<f64>) -> u64 {
-    let mut key = 0u64;
-    let q: [u64; 3] = std::array::from_fn(|k| (((p[k] - lo[k]) * scale[k]) as u64).min(1023));
-    for bit in 0..10 {
-        for (k, qk) in q.iter().enumerate() {
-            key |= ((qk >> bit) & 1) << (3 * bit + k);
-        }
-    }
-    key
 }
 
 impl Model {
@@ -92,33 +79,16 @@ impl Model {
         };
         Ok(Model {
             points: pts,
-            morton: OnceLock::new(),
             far: OnceLock::new(),
             tree: OnceLock::new(),
             syms,
         })
     }
 
-    /// The points in Morton order (built on first use).
-    fn morton(&self) -> &[Vector3<f64>] {
-        self.morton.get_or_init(|| {
-            let mut pts = self.points.clone();
-            let lo = pts
-                .iter()
-                .fold(Vector3::repeat(f64::INFINITY), |a, b| a.inf(b));
-            let hi = pts
-                .iter()
-                .fold(Vector3::repeat(f64::NEG_INFINITY), |a, b| a.sup(b));
-            let scale = (hi - lo).map(|e| if e > 0.0 { 1023.0 / e } else { 0.0 });
-            pts.sort_by_cached_key(|q| morton_key(q, &lo, &scale));
-            pts
-        })
-    }
-
     /// The points farthest from the model origin first (built on first use).
     fn far(&self) -> &[Vector3<f64>] {
         self.far.get_or_init(|| {
-            let mut far = self.morton().to_vec();
+            let mut far = self.points.clone();
             far.sort_by(|a, b| b.norm_squared().total_cmp(&a.norm_squared()));
             far
         })
@@ -138,7 +108,7 @@ impl Model {
     }
 
     fn tree(&self) -> &NnTree {
-        self.tree.get_or_init(|| NnTree::new(self.morton()))
+        self.tree.get_or_init(|| NnTree::new(&self.points))
     }
 
     fn mean_of(&self, f: impl Fn(&Vector3<f64>) -> f64) -> f64 {
@@ -153,7 +123,7 @@ impl Model {
     pub fn add_s(&self, e: &Pose, g: &Pose) -> f64 {
         let rt = e.r.transpose();
         let (a, b) = (rt * g.r, rt * (g.t - e.t));
-        self.tree().mean_nn_distance(self.morton(), &a, &b)
+        self.tree().mean_nn_distance(&a, &b)
     }
 
     /// Exact `min_s max_x f_s(x)`; `f` returns a squared distance (or +inf). Few symmetries:
@@ -484,11 +454,11 @@ mod tests {
         Matrix3::from_row_slice(r)
     }
 
-    /// The reference: every query against every point with kiddo's formula, in Morton order.
+    /// The reference: every query against every point with kiddo's formula, in the given order.
     fn brute_bits(model: &Model, e: &Pose, g: &Pose) -> u64 {
         let rt = e.r.transpose();
         let (a, b) = (rt * g.r, rt * (g.t - e.t));
-        let pts = model.morton();
+        let pts = model.points();
         let mean = pts
             .iter()
             .map(|x| {
@@ -509,7 +479,7 @@ mod tests {
     fn kiddo_bits(model: &Model, e: &Pose, g: &Pose) -> u64 {
         use kiddo::immutable::float::kdtree::ImmutableKdTree;
         use kiddo::SquaredEuclidean;
-        let pts = model.morton();
+        let pts = model.points();
         let flat: Vec<[f64; 3]> = pts.iter().map(|p| [p[0], p[1], p[2]]).collect();
         let tree: ImmutableKdTree<f64, u32, 3, 32> = ImmutableKdTree::new_from_slice(&flat);
         let rt = e.r.transpose();

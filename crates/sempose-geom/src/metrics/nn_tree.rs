@@ -1,41 +1,155 @@
-//! Exact nearest-neighbour distances for ADD-S: a bounding-box k-d tree over the model points
-//! queried with an upper bound that the caller already holds.
+//! Exact nearest-neighbour distances for ADD-S: a bounding-box k-d tree over the model points,
+//! queried leaf by leaf (a simple dual-tree search).
 //!
-//! The queries of one pose pair are the model points moved rigidly, in a spatially coherent
-//! order, so consecutive queries have nearby answers: the distance of the previous answer plus
-//! the step between the queries bounds the next one, and so does the query's own
-//! correspondence (a real model point). Started from that bound, the search visits only the
-//! nodes whose bounding box comes closer than it, which for a query near the surface is a
-//! handful of leaves; without a usable bound it is an ordinary exact search.
+//! The queries of one pose pair are the model points moved rigidly (`a x + b`), so the
+//! queries of one leaf form a compact group whose answers lie close together. Per group:
 //!
-//! Exactness: a node is skipped only when the squared distance from the query to its box is
-//! `>=` the best squared distance so far. Rounding is monotone, so the box distance computed in
-//! floating point never exceeds the computed distance of a point inside the box (same
-//! operations, same order: `((d0² + d1²) + d2²)`), and the result is bit for bit the minimum
-//! of the computed squared distances over all points — what a brute-force loop (or the k-d
-//! tree of `kiddo`, which uses the same formula) returns. A bound that is not the distance of
-//! a real point is widened by a margin far above the rounding error, and when the search
-//! finds no point below it (which the margin rules out) it is repeated without a bound.
+//! 1. one ordinary search for a representative query (seeded with its own correspondence
+//!    and the previous group's answer) gives a model point `p`;
+//! 2. every query's bound is its distance to `p` or to its own correspondence;
+//! 3. one tree walk collects the leaves whose box comes closer to the group's box than the
+//!    largest of these bounds — no other leaf can hold a closer point for any query;
+//! 4. each query scans only those candidates whose box is closer than its best so far.
+//!
+//! Leaves hold [`LEAF`] points as structure of arrays, so the distance loop runs on
+//! [`LANES`] independent minima that the compiler vectorises.
+//!
+//! Exactness: every bound is the computed squared distance of a real point, and a box (of a
+//! node, or of two boxes) is skipped only when its squared distance is `>=` the best so far.
+//! Rounding is monotone, so the box distance computed in floating point never exceeds the
+//! computed distance of any point inside it (same operations, same order:
+//! `((d0² + d1²) + d2²)`), and the result is bit for bit the minimum of the computed squared
+//! distances over all points: what a brute-force loop (or `kiddo`'s k-d tree, which uses the
+//! same formula) returns. The mean sums the distances in the points' given order.
 
-use nalgebra::Vector3;
+use nalgebra::{Matrix3, Vector3};
+use rayon::prelude::*;
+use std::cell::Cell;
+thread_local!{ pub(crate) static STATS: Cell<[u64;4]> = const { Cell::new([0;4]) }; }
+#[inline(always)] fn bump(_k: usize, _v: u64){ }
 
-/// Points per leaf (at most).
-const LEAF: usize = 20;
+/// Points per leaf; every leaf but the last is full (the last is padded with copies of one
+/// of its points, which leaves every minimum unchanged).
+const LEAF: usize = 32;
+/// Independent minima in the distance loop (a multiple of the SIMD width).
+const LANES: usize = 4;
+/// Leaves per parallel task (about a thousand queries).
+const GROUP: usize = 1;
+const TASK_LEAVES: usize = 32;
 
-struct Node {
+const _: () = assert!(LEAF % LANES == 0);
+
+#[derive(Clone, Copy)]
+struct Aabb {
     lo: [f64; 3],
     hi: [f64; 3],
-    /// Internal: index of the left child (the right one is `left + 1`); leaf: first point.
-    a: u32,
-    /// Internal: `u32::MAX`; leaf: one past the last point.
-    b: u32,
+}
+
+impl Aabb {
+    fn of(points: &[Vector3<f64>]) -> Self {
+        let mut bb = Aabb {
+            lo: [f64::INFINITY; 3],
+            hi: [f64::NEG_INFINITY; 3],
+        };
+        for p in points {
+            for k in 0..3 {
+                bb.lo[k] = bb.lo[k].min(p[k]);
+                bb.hi[k] = bb.hi[k].max(p[k]);
+            }
+        }
+        bb
+    }
+
+    /// Squared distance from the point `q` to the box.
+    #[inline(always)]
+    fn d2_point(&self, q: &[f64; 3]) -> f64 {
+        let mut s = 0.0;
+        for k in 0..3 {
+            let g = gap(self.lo[k] - q[k], q[k] - self.hi[k]);
+            s += g * g;
+        }
+        s
+    }
+
+    /// Squared distance between two boxes (a lower bound of every point pair's).
+    #[inline(always)]
+    fn d2_box(&self, o: &Aabb) -> f64 {
+        let mut s = 0.0;
+        for k in 0..3 {
+            let g = gap(self.lo[k] - o.hi[k], o.lo[k] - self.hi[k]);
+            s += g * g;
+        }
+        s
+    }
+}
+
+/// The gap along one axis, `max(below, above, 0)`, branch-free (`maxpd`). For a box
+/// (`lo <= hi`) at most one of `below = lo - q`, `above = q - hi` is positive, and then it
+/// is the value the distance of a point on that side starts from (monotone rounding).
+#[inline(always)]
+fn gap(below: f64, above: f64) -> f64 {
+    let m = if below > above { below } else { above };
+    if m > 0.0 {
+        m
+    } else {
+        0.0
+    }
+}
+
+/// A tree node: internal nodes hold the index of their left child (the right one follows
+/// it), leaves the index of their leaf.
+struct Node {
+    bb: Aabb,
+    child: u32,
+    leaf: u32,
+}
+
+const NONE: u32 = u32::MAX;
+
+/// The candidate leaves' boxes as structure of arrays, so that one query's distances to
+/// all of them are computed in one vectorised loop.
+#[derive(Default)]
+struct Cands {
+    lo: [Vec<f64>; 3],
+    hi: [Vec<f64>; 3],
+    d2: Vec<f64>,
+}
+
+impl Cands {
+    fn clear(&mut self) {
+        for k in 0..3 {
+            self.lo[k].clear();
+            self.hi[k].clear();
+        }
+    }
+
+    /// `d2[c]`: squared distance from `q` to candidate box `c` (as [`Aabb::d2_point`]).
+    #[inline(always)]
+    fn box_d2(&mut self, q: &[f64; 3]) {
+        let n = self.d2.len();
+        let (lx, ly, lz) = (&self.lo[0][..n], &self.lo[1][..n], &self.lo[2][..n]);
+        let (hx, hy, hz) = (&self.hi[0][..n], &self.hi[1][..n], &self.hi[2][..n]);
+        for c in 0..n {
+            let gx = gap(lx[c] - q[0], q[0] - hx[c]);
+            let gy = gap(ly[c] - q[1], q[1] - hy[c]);
+            let gz = gap(lz[c] - q[2], q[2] - hz[c]);
+            self.d2[c] = gx * gx + gy * gy + gz * gz;
+        }
+    }
 }
 
 pub(crate) struct NnTree {
     nodes: Vec<Node>,
+    /// Leaf boxes, in leaf order (the candidate lists index them).
+    leaf_bb: Vec<Aabb>,
+    /// The points in leaf order: leaf `k` holds `k * LEAF .. (k + 1) * LEAF` (padded).
     xs: Vec<f64>,
     ys: Vec<f64>,
     zs: Vec<f64>,
+    /// The real points in leaf order (the queries, `n` of them).
+    pts: Vec<Vector3<f64>>,
+    /// `pos[i]`: where the given point `i` sits in leaf order.
+    pos: Vec<u32>,
 }
 
 #[inline(always)]
@@ -44,107 +158,133 @@ fn d2(q: &[f64; 3], x: f64, y: f64, z: f64) -> f64 {
     a * a + b * b + c * c
 }
 
-#[inline(always)]
-fn box_d2(q: &[f64; 3], n: &Node) -> f64 {
-    let mut s = 0.0;
-    for ((&qk, &lo), &hi) in q.iter().zip(&n.lo).zip(&n.hi) {
-        let g = if qk < lo {
-            lo - qk
-        } else if qk > hi {
-            qk - hi
-        } else {
-            0.0
-        };
-        s += g * g;
-    }
-    s
-}
-
 impl NnTree {
-    /// Builds the tree over `points` (at least one).
+    /// Builds the tree over `points` (at least one, fewer than 2^32 - LEAF).
     pub(crate) fn new(points: &[Vector3<f64>]) -> Self {
-        let mut idx: Vec<u32> = (0..points.len() as u32).collect();
+        let n = points.len();
+        let mut idx: Vec<u32> = (0..n as u32).collect();
         let mut tree = NnTree {
-            nodes: Vec::with_capacity(2 * points.len() / LEAF + 2),
-            xs: Vec::with_capacity(points.len()),
-            ys: Vec::with_capacity(points.len()),
-            zs: Vec::with_capacity(points.len()),
+            nodes: Vec::with_capacity(2 * n / LEAF + 2),
+            leaf_bb: Vec::with_capacity(n / LEAF + 1),
+            xs: Vec::with_capacity(n + LEAF),
+            ys: Vec::with_capacity(n + LEAF),
+            zs: Vec::with_capacity(n + LEAF),
+            pts: Vec::with_capacity(n),
+            pos: vec![0; n],
         };
         tree.nodes.push(Node {
-            lo: [0.0; 3],
-            hi: [0.0; 3],
-            a: 0,
-            b: 0,
+            bb: Aabb::of(points),
+            child: NONE,
+            leaf: NONE,
         });
         tree.build(0, points, &mut idx);
         tree
     }
 
     fn build(&mut self, node: usize, points: &[Vector3<f64>], idx: &mut [u32]) {
-        let mut lo = [f64::INFINITY; 3];
-        let mut hi = [f64::NEG_INFINITY; 3];
-        for &i in idx.iter() {
-            let p = &points[i as usize];
-            for k in 0..3 {
-                lo[k] = lo[k].min(p[k]);
-                hi[k] = hi[k].max(p[k]);
-            }
-        }
-        self.nodes[node].lo = lo;
-        self.nodes[node].hi = hi;
+        let bb = self.nodes[node].bb;
         if idx.len() <= LEAF {
-            self.nodes[node].a = self.xs.len() as u32;
-            for &i in idx.iter() {
-                let p = &points[i as usize];
-                self.xs.push(p[0]);
-                self.ys.push(p[1]);
-                self.zs.push(p[2]);
+            self.nodes[node].leaf = self.leaf_bb.len() as u32;
+            self.leaf_bb.push(bb);
+            for k in 0..LEAF {
+                // pad with the last point: a duplicate changes no minimum
+                let i = idx[k.min(idx.len() - 1)] as usize;
+                if k < idx.len() {
+                    self.pos[i] = self.pts.len() as u32;
+                    self.pts.push(points[i]);
+                }
+                self.xs.push(points[i][0]);
+                self.ys.push(points[i][1]);
+                self.zs.push(points[i][2]);
             }
-            self.nodes[node].b = self.xs.len() as u32;
             return;
         }
         let dim = (0..3)
-            .max_by(|&a, &b| (hi[a] - lo[a]).total_cmp(&(hi[b] - lo[b])))
+            .max_by(|&a, &b| (bb.hi[a] - bb.lo[a]).total_cmp(&(bb.hi[b] - bb.lo[b])))
             .unwrap_or(0);
-        let mid = idx.len() / 2;
+        // split near the median at a multiple of LEAF, so that all leaves but the last are
+        // full (left < len since len > LEAF)
+        let mid = LEAF * idx.len().div_ceil(LEAF).div_ceil(2);
         idx.select_nth_unstable_by(mid, |&a, &b| {
             points[a as usize][dim].total_cmp(&points[b as usize][dim])
         });
+        let (l, r) = idx.split_at_mut(mid);
         let left = self.nodes.len();
-        for _ in 0..2 {
+        let of = |part: &[u32]| {
+            let mut b = Aabb {
+                lo: [f64::INFINITY; 3],
+                hi: [f64::NEG_INFINITY; 3],
+            };
+            for &i in part {
+                let p = &points[i as usize];
+                for k in 0..3 {
+                    b.lo[k] = b.lo[k].min(p[k]);
+                    b.hi[k] = b.hi[k].max(p[k]);
+                }
+            }
+            b
+        };
+        for part in [&*l, &*r] {
             self.nodes.push(Node {
-                lo: [0.0; 3],
-                hi: [0.0; 3],
-                a: 0,
-                b: 0,
+                bb: of(part),
+                child: NONE,
+                leaf: NONE,
             });
         }
-        self.nodes[node].a = left as u32;
-        self.nodes[node].b = u32::MAX;
-        let (l, r) = idx.split_at_mut(mid);
+        self.nodes[node].child = left as u32;
         self.build(left, points, l);
         self.build(left + 1, points, r);
     }
 
-    /// The minimum squared distance from `q` to the points, searched below `bound`
-    /// (`+inf`: no bound). Returns `bound` itself when no point is closer than it.
-    #[inline]
-    fn search(&self, q: &[f64; 3], bound: f64) -> f64 {
-        let mut best = bound;
+    /// Minimum squared distance from `q` to the points of leaf `k` (vectorised).
+    #[inline(always)]
+    fn scan(&self, q: &[f64; 3], k: usize) -> f64 {
+        let s = k * LEAF;
+        let (xs, ys, zs) = (
+            &self.xs[s..s + LEAF],
+            &self.ys[s..s + LEAF],
+            &self.zs[s..s + LEAF],
+        );
+        let mut m = [f64::INFINITY; LANES];
+        for ((x, y), z) in xs
+            .chunks_exact(LANES)
+            .zip(ys.chunks_exact(LANES))
+            .zip(zs.chunks_exact(LANES))
+        {
+            for l in 0..LANES {
+                let d = d2(q, x[l], y[l], z[l]);
+                m[l] = if d < m[l] { d } else { m[l] };
+            }
+        }
+        m.iter().fold(f64::INFINITY, |a, &b| a.min(b))
+    }
+
+    /// The minimum squared distance from `q` to the points and the position (in leaf
+    /// order) of a point at that distance, searched below `(bound, at)`: `bound` is the
+    /// squared distance from `q` to the point at position `at`.
+    fn search(&self, q: &[f64; 3], bound: f64, at: usize) -> (f64, usize) {
+        let (mut best, mut arg) = (bound, at);
         let mut stack = [0u32; 64];
         let mut top = 0usize;
         let mut node = 0usize;
         loop {
             let n = &self.nodes[node];
-            if n.b != u32::MAX {
-                let (s, e) = (n.a as usize, n.b as usize);
-                let (xs, ys, zs) = (&self.xs[s..e], &self.ys[s..e], &self.zs[s..e]);
-                for j in 0..xs.len() {
-                    best = best.min(d2(q, xs[j], ys[j], zs[j]));
+            bump(0,1);
+            if n.leaf != NONE {
+                bump(1,1);
+                let s = n.leaf as usize * LEAF;
+                for j in s..s + LEAF {
+                    let d = d2(q, self.xs[j], self.ys[j], self.zs[j]);
+                    if d < best {
+                        (best, arg) = (d, j);
+                    }
                 }
             } else {
-                let l = n.a as usize;
-                let (dl, dr) = (box_d2(q, &self.nodes[l]), box_d2(q, &self.nodes[l + 1]));
+                let l = n.child as usize;
+                let (dl, dr) = (
+                    self.nodes[l].bb.d2_point(q),
+                    self.nodes[l + 1].bb.d2_point(q),
+                );
                 let (near, far, dn, df) = if dl <= dr {
                     (l, l + 1, dl, dr)
                 } else {
@@ -152,8 +292,8 @@ impl NnTree {
                 };
                 if dn < best {
                     if df < best {
-                        // at most one pending sibling per level: the median split keeps the
-                        // depth below 34 for up to 2^32 points
+                        // at most one pending sibling per level: each split halves a node
+                        // (up to LEAF), so the depth stays below 34 for up to 2^32 points
                         stack[top] = far as u32;
                         top += 1;
                     }
@@ -164,11 +304,12 @@ impl NnTree {
             // pop the next node that may still hold a closer point
             loop {
                 if top == 0 {
-                    return best;
+                    // `arg` is a padded slot: map it to the real point it copies
+                    return (best, self.real(arg));
                 }
                 top -= 1;
                 let c = stack[top] as usize;
-                if box_d2(q, &self.nodes[c]) < best {
+                if self.nodes[c].bb.d2_point(q) < best {
                     node = c;
                     break;
                 }
@@ -176,45 +317,206 @@ impl NnTree {
         }
     }
 
-    /// Mean over `queries` (in order) of the exact distance to the nearest tree point, for
-    /// queries `a x + b` of the points `xs` (the query's own correspondence is `x`, a tree
-    /// point).
-    pub(crate) fn mean_nn_distance(
-        &self,
-        xs: &[Vector3<f64>],
-        a: &nalgebra::Matrix3<f64>,
-        b: &Vector3<f64>,
-    ) -> f64 {
-        let mut prev_q = [f64::NAN; 3];
-        let mut prev_d = f64::INFINITY;
-        let mut sum = 0.0;
-        for x in xs {
-            let qv = a * x + b;
-            let q = [qv[0], qv[1], qv[2]];
-            // the own correspondence: a real point, its computed distance is exact
-            let own = d2(&q, x[0], x[1], x[2]);
-            // the previous answer moved by the step: an upper bound, widened against rounding
-            let step = ((q[0] - prev_q[0]).powi(2)
-                + (q[1] - prev_q[1]).powi(2)
-                + (q[2] - prev_q[2]).powi(2))
-            .sqrt();
-            let walk = prev_d + step;
-            let walk2 = if walk.is_finite() {
-                let w = walk * (1.0 + 1e-9) + 1e-9;
-                w * w
-            } else {
-                f64::INFINITY
-            };
-            let bound = own.min(walk2);
-            let mut best = self.search(&q, bound);
-            if best == bound && bound != own {
-                // no point below a bound that is not a point's distance: search without it
-                best = self.search(&q, f64::INFINITY);
+    /// The real point a storage slot holds (padding repeats the last real point).
+    fn real(&self, slot: usize) -> usize {
+        slot.min(self.pts.len() - 1)
+    }
+
+    /// Leaves whose box is closer than `bound` (squared) to `qb`, nearest first.
+    fn candidates(&self, qb: &Aabb, bound: f64, out: &mut Vec<(f64, u32)>, soa: &mut Cands) {
+        out.clear();
+        let mut stack = [0u32; 64];
+        let mut top = 1usize;
+        while top > 0 {
+            top -= 1;
+            let n = &self.nodes[stack[top] as usize];
+            bump(0,1);
+            if n.bb.d2_box(qb) >= bound {
+                continue;
             }
-            prev_q = q;
-            prev_d = best.sqrt();
-            sum += prev_d;
+            if n.leaf != NONE {
+                out.push((n.bb.d2_box(qb), n.leaf));
+            } else {
+                stack[top] = n.child;
+                stack[top + 1] = n.child + 1;
+                top += 2;
+            }
         }
-        sum / xs.len() as f64
+        out.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+        soa.clear();
+        for &(_, c) in out.iter() {
+            let bb = &self.leaf_bb[c as usize];
+            for k in 0..3 {
+                soa.lo[k].push(bb.lo[k]);
+                soa.hi[k].push(bb.hi[k]);
+            }
+        }
+        soa.d2.resize(out.len(), 0.0);
+    }
+
+    /// The nearest-neighbour distances of the queries of leaves `leaves` (in leaf order)
+    /// into `out`.
+    fn leaf_group(
+        &self,
+        leaves: std::ops::Range<usize>,
+        a: &Matrix3<f64>,
+        b: &Vector3<f64>,
+        out: &mut [f64],
+    ) {
+        let n = self.pts.len();
+        let mut cands = Vec::new();
+        let mut soa = Cands::default();
+        let mut prev = None;
+        let mut o = 0;
+        for k in leaves.step_by(GROUP) {
+            let own = &self.pts[k * LEAF..((k + GROUP) * LEAF).min(n)];
+            let mut qs = [[0.0; 3]; GROUP * LEAF];
+            for (q, x) in qs.iter_mut().zip(own) {
+                let v = a * x + b;
+                *q = [v[0], v[1], v[2]];
+            }
+            let qs = &qs[..own.len()];
+            // 1. the representative: its own correspondence or the previous answer
+            let r = qs.len() / 2;
+            let (mut bound, mut at) = (d2(&qs[r], own[r][0], own[r][1], own[r][2]), k * LEAF + r);
+            if let Some(p) = prev {
+                let y: &Vector3<f64> = &self.pts[p];
+                let d = d2(&qs[r], y[0], y[1], y[2]);
+                if d < bound {
+                    (bound, at) = (d, p);
+                }
+            }
+            let (_, p) = self.search(&qs[r], bound, at);
+            prev = Some(p);
+            // 2. every query's bound: the representative's answer or its own point
+            let y = self.pts[p];
+            let mut bounds = [0.0; GROUP * LEAF];
+            let mut qb = Aabb {
+                lo: [f64::INFINITY; 3],
+                hi: [f64::NEG_INFINITY; 3],
+            };
+            let mut widest = 0.0f64;
+            for ((q, x), bd) in qs.iter().zip(own).zip(bounds.iter_mut()) {
+                *bd = d2(q, y[0], y[1], y[2]).min(d2(q, x[0], x[1], x[2]));
+                widest = widest.max(*bd);
+                for d in 0..3 {
+                    qb.lo[d] = qb.lo[d].min(q[d]);
+                    qb.hi[d] = qb.hi[d].max(q[d]);
+                }
+            }
+            // 3. the leaves that may beat some query's bound
+            self.candidates(&qb, widest, &mut cands, &mut soa);
+            bump(2, (cands.len()*qs.len()) as u64);
+            // 4. each query against the candidates still closer than its best
+            for (q, &bd) in qs.iter().zip(&bounds) {
+                let mut best = bd;
+                soa.box_d2(q);
+                for (&(_, c), &dc) in cands.iter().zip(&soa.d2) {
+                    if dc < best {
+                        best = best.min(self.scan(q, c as usize));
+                        bump(3,1);
+                    }
+                }
+                out[o] = best.sqrt();
+                o += 1;
+            }
+        }
+    }
+
+    /// Mean, over the tree's points `x` in their given order, of the exact distance from the
+    /// query `a x + b` to the nearest tree point.
+    pub(crate) fn mean_nn_distance(&self, a: &Matrix3<f64>, b: &Vector3<f64>) -> f64 {
+        let n = self.pts.len();
+        let mut dist = vec![0.0; n];
+        let leaves = self.leaf_bb.len();
+        dist.par_chunks_mut(TASK_LEAVES * LEAF)
+            .enumerate()
+            .for_each(|(t, out)| {
+                let k0 = t * TASK_LEAVES;
+                self.leaf_group(k0..(k0 + TASK_LEAVES).min(leaves), a, b, out);
+            });
+        self.pos.iter().map(|&p| dist[p as usize]).sum::<f64>() / n as f64
+    }
+}
+
+#[cfg(test)]
+mod profile {
+    use super::super::model_set::Model;
+    use super::super::pose_errors::{Pose, PosePairs};
+    use nalgebra::{Matrix3, Rotation3, Unit, Vector3};
+    
+
+    struct Rng(u64);
+    impl Rng {
+        fn u(&mut self) -> f64 {
+            self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((self.0 >> 11) as f64) / ((1u64 << 53) as f64)
+        }
+        fn n(&mut self) -> f64 {
+            let (a, b) = (self.u().max(1e-300), self.u());
+            (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
+        }
+        fn rot(&mut self) -> Matrix3<f64> {
+            let q = nalgebra::Quaternion::new(self.n(), self.n(), self.n(), self.n());
+            *nalgebra::UnitQuaternion::from_quaternion(q).to_rotation_matrix().matrix()
+        }
+    }
+
+    pub(crate) fn ellipsoid(n: usize, r: &mut Rng) -> Vec<f64> {
+        let mut out = vec![];
+        for _ in 0..n {
+            let v = Vector3::new(r.n(), r.n(), r.n()).normalize();
+            out.extend([60.0 * v[0], 40.0 * v[1], 25.0 * v[2]]);
+        }
+        out
+    }
+
+    fn pairs(b: usize, r: &mut Rng, gross_frac: f64) -> Vec<(Pose, Pose)> {
+        (0..b)
+            .map(|_| {
+                let rg = r.rot();
+                let tg = Vector3::new(300.0 * r.u() - 150.0, 300.0 * r.u() - 150.0, 600.0 + 600.0 * r.u());
+                let (re, te) = if r.u() < gross_frac {
+                    (r.rot(), tg + Vector3::new(80.0 * r.n(), 80.0 * r.n(), 80.0 * r.n()))
+                } else {
+                    let ax = Vector3::new(r.n(), r.n(), r.n()) * 2f64.to_radians();
+                    let d = Rotation3::from_scaled_axis(ax);
+                    (d.matrix() * rg, tg + Vector3::new(8.0 * r.n(), 8.0 * r.n(), 8.0 * r.n()))
+                };
+                (Pose { r: re, t: te }, Pose { r: rg, t: tg })
+            })
+            .collect()
+    }
+
+    #[test]
+    #[ignore]
+    fn profile_add_s() {
+        rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap().install(profile_inner);
+    }
+    fn cpu() -> f64 {
+        let s = std::fs::read_to_string("/proc/thread-self/schedstat").unwrap();
+        s.split_whitespace().next().unwrap().parse::<f64>().unwrap() * 1e-9
+    }
+    fn profile_inner() {
+        let mut r = Rng(5);
+        let pts = ellipsoid(20000, &mut r);
+        for (name, g) in [("near", 0.0), ("realistic", 0.2), ("gross", 1.0)] {
+            let pp = pairs(40, &mut r, g);
+            let t0 = cpu();
+            let model = Model::new("p", &pts, None).unwrap();
+            let _ = model.add_s(&pp[0].0, &pp[0].1);
+            let prep = cpu() - t0;
+            
+            super::STATS.with(|c| c.set([0; 4]));
+            let t0 = cpu();
+            let mut s = 0.0;
+            for (e, gt) in &pp { s += model.add_s(e, gt); }
+            let dt = cpu() - t0;
+            let st = super::STATS.with(|c| c.get());
+            let q = (40 * 20000) as f64;
+            eprintln!("{name:>9}: prep+1 {:.2} ms, {:.1} ns/query, nodes {:.2}, rep leaves {:.2}, cand box tests {:.2}, leaves scanned {:.2} {} [{s}]",
+                prep * 1e3, dt * 1e9 / q, st[0] as f64 / q, st[1] as f64 / q, st[2] as f64 / q, (st[3] % 1000000000) as f64 / q, st[3] / 1000000000);
+        }
+        let _ = PosePairs::new;
     }
 }
