@@ -24,17 +24,14 @@
 
 use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;
-use std::cell::Cell;
-thread_local!{ pub(crate) static STATS: Cell<[u64;4]> = const { Cell::new([0;4]) }; }
-#[inline(always)] fn bump(_k: usize, _v: u64){ }
 
 /// Points per leaf; every leaf but the last is full (the last is padded with copies of one
 /// of its points, which leaves every minimum unchanged).
 const LEAF: usize = 32;
 /// Independent minima in the distance loop (a multiple of the SIMD width).
 const LANES: usize = 4;
-/// Leaves per parallel task (about a thousand queries).
-const GROUP: usize = 1;
+/// Leaves per parallel task (about a thousand queries): one pose pair keeps both cores
+/// busy, and many pairs split over them too.
 const TASK_LEAVES: usize = 32;
 
 const _: () = assert!(LEAF % LANES == 0);
@@ -46,7 +43,7 @@ struct Aabb {
 }
 
 impl Aabb {
-    fn of(points: &[Vector3<f64>]) -> Self {
+    fn of<'a>(points: impl IntoIterator<Item = &'a Vector3<f64>>) -> Self {
         let mut bb = Aabb {
             lo: [f64::INFINITY; 3],
             hi: [f64::NEG_INFINITY; 3],
@@ -58,6 +55,13 @@ impl Aabb {
             }
         }
         bb
+    }
+
+    /// The axis along which the box is longest.
+    fn longest(&self) -> usize {
+        (0..3)
+            .max_by(|&a, &b| (self.hi[a] - self.lo[a]).total_cmp(&(self.hi[b] - self.lo[b])))
+            .unwrap_or(0)
     }
 
     /// Squared distance from the point `q` to the box.
@@ -159,7 +163,7 @@ fn d2(q: &[f64; 3], x: f64, y: f64, z: f64) -> f64 {
 }
 
 impl NnTree {
-    /// Builds the tree over `points` (at least one, fewer than 2^32 - LEAF).
+    /// Builds the tree over `points` (at least one, at most `u32::MAX`).
     pub(crate) fn new(points: &[Vector3<f64>]) -> Self {
         let n = points.len();
         let mut idx: Vec<u32> = (0..n as u32).collect();
@@ -199,9 +203,7 @@ impl NnTree {
             }
             return;
         }
-        let dim = (0..3)
-            .max_by(|&a, &b| (bb.hi[a] - bb.lo[a]).total_cmp(&(bb.hi[b] - bb.lo[b])))
-            .unwrap_or(0);
+        let dim = bb.longest();
         // split near the median at a multiple of LEAF, so that all leaves but the last are
         // full (left < len since len > LEAF)
         let mid = LEAF * idx.len().div_ceil(LEAF).div_ceil(2);
@@ -210,23 +212,9 @@ impl NnTree {
         });
         let (l, r) = idx.split_at_mut(mid);
         let left = self.nodes.len();
-        let of = |part: &[u32]| {
-            let mut b = Aabb {
-                lo: [f64::INFINITY; 3],
-                hi: [f64::NEG_INFINITY; 3],
-            };
-            for &i in part {
-                let p = &points[i as usize];
-                for k in 0..3 {
-                    b.lo[k] = b.lo[k].min(p[k]);
-                    b.hi[k] = b.hi[k].max(p[k]);
-                }
-            }
-            b
-        };
         for part in [&*l, &*r] {
             self.nodes.push(Node {
-                bb: of(part),
+                bb: Aabb::of(part.iter().map(|&i| &points[i as usize])),
                 child: NONE,
                 leaf: NONE,
             });
@@ -262,6 +250,7 @@ impl NnTree {
     /// The minimum squared distance from `q` to the points and the position (in leaf
     /// order) of a point at that distance, searched below `(bound, at)`: `bound` is the
     /// squared distance from `q` to the point at position `at`.
+    #[inline(always)]
     fn search(&self, q: &[f64; 3], bound: f64, at: usize) -> (f64, usize) {
         let (mut best, mut arg) = (bound, at);
         let mut stack = [0u32; 64];
@@ -269,9 +258,7 @@ impl NnTree {
         let mut node = 0usize;
         loop {
             let n = &self.nodes[node];
-            bump(0,1);
             if n.leaf != NONE {
-                bump(1,1);
                 let s = n.leaf as usize * LEAF;
                 for j in s..s + LEAF {
                     let d = d2(q, self.xs[j], self.ys[j], self.zs[j]);
@@ -323,6 +310,7 @@ impl NnTree {
     }
 
     /// Leaves whose box is closer than `bound` (squared) to `qb`, nearest first.
+    #[inline(always)]
     fn candidates(&self, qb: &Aabb, bound: f64, out: &mut Vec<(f64, u32)>, soa: &mut Cands) {
         out.clear();
         let mut stack = [0u32; 64];
@@ -330,7 +318,6 @@ impl NnTree {
         while top > 0 {
             top -= 1;
             let n = &self.nodes[stack[top] as usize];
-            bump(0,1);
             if n.bb.d2_box(qb) >= bound {
                 continue;
             }
@@ -363,14 +350,45 @@ impl NnTree {
         b: &Vector3<f64>,
         out: &mut [f64],
     ) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2, checked just above.
+            unsafe { self.leaf_group_avx2(leaves, a, b, out) };
+            return;
+        }
+        self.leaf_group_any(leaves, a, b, out);
+    }
+
+    /// [`Self::leaf_group_any`] compiled for AVX2 (4-wide f64 instead of SSE2's 2). No FMA:
+    /// the arithmetic, and so every value, is the same as on any other CPU.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn leaf_group_avx2(
+        &self,
+        leaves: std::ops::Range<usize>,
+        a: &Matrix3<f64>,
+        b: &Vector3<f64>,
+        out: &mut [f64],
+    ) {
+        self.leaf_group_any(leaves, a, b, out);
+    }
+
+    #[inline(always)]
+    fn leaf_group_any(
+        &self,
+        leaves: std::ops::Range<usize>,
+        a: &Matrix3<f64>,
+        b: &Vector3<f64>,
+        out: &mut [f64],
+    ) {
         let n = self.pts.len();
         let mut cands = Vec::new();
         let mut soa = Cands::default();
         let mut prev = None;
         let mut o = 0;
-        for k in leaves.step_by(GROUP) {
-            let own = &self.pts[k * LEAF..((k + GROUP) * LEAF).min(n)];
-            let mut qs = [[0.0; 3]; GROUP * LEAF];
+        for k in leaves {
+            let own = &self.pts[k * LEAF..((k + 1) * LEAF).min(n)];
+            let mut qs = [[0.0; 3]; LEAF];
             for (q, x) in qs.iter_mut().zip(own) {
                 let v = a * x + b;
                 *q = [v[0], v[1], v[2]];
@@ -390,7 +408,7 @@ impl NnTree {
             prev = Some(p);
             // 2. every query's bound: the representative's answer or its own point
             let y = self.pts[p];
-            let mut bounds = [0.0; GROUP * LEAF];
+            let mut bounds = [0.0; LEAF];
             let mut qb = Aabb {
                 lo: [f64::INFINITY; 3],
                 hi: [f64::NEG_INFINITY; 3],
@@ -406,7 +424,6 @@ impl NnTree {
             }
             // 3. the leaves that may beat some query's bound
             self.candidates(&qb, widest, &mut cands, &mut soa);
-            bump(2, (cands.len()*qs.len()) as u64);
             // 4. each query against the candidates still closer than its best
             for (q, &bd) in qs.iter().zip(&bounds) {
                 let mut best = bd;
@@ -414,7 +431,6 @@ impl NnTree {
                 for (&(_, c), &dc) in cands.iter().zip(&soa.d2) {
                     if dc < best {
                         best = best.min(self.scan(q, c as usize));
-                        bump(3,1);
                     }
                 }
                 out[o] = best.sqrt();
@@ -439,84 +455,117 @@ impl NnTree {
     }
 }
 
+
 #[cfg(test)]
-mod profile {
-    use super::super::model_set::Model;
-    use super::super::pose_errors::{Pose, PosePairs};
-    use nalgebra::{Matrix3, Rotation3, Unit, Vector3};
-    
+mod tests {
+    use super::*;
+    use nalgebra::{Rotation3, Unit};
 
-    struct Rng(u64);
-    impl Rng {
-        fn u(&mut self) -> f64 {
-            self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            ((self.0 >> 11) as f64) / ((1u64 << 53) as f64)
-        }
-        fn n(&mut self) -> f64 {
-            let (a, b) = (self.u().max(1e-300), self.u());
-            (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
-        }
-        fn rot(&mut self) -> Matrix3<f64> {
-            let q = nalgebra::Quaternion::new(self.n(), self.n(), self.n(), self.n());
-            *nalgebra::UnitQuaternion::from_quaternion(q).to_rotation_matrix().matrix()
-        }
+    fn lcg(s: &mut u64) -> f64 {
+        *s = s
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((*s >> 11) as f64) / ((1u64 << 53) as f64)
     }
 
-    pub(crate) fn ellipsoid(n: usize, r: &mut Rng) -> Vec<f64> {
-        let mut out = vec![];
-        for _ in 0..n {
-            let v = Vector3::new(r.n(), r.n(), r.n()).normalize();
-            out.extend([60.0 * v[0], 40.0 * v[1], 25.0 * v[2]]);
-        }
-        out
-    }
-
-    fn pairs(b: usize, r: &mut Rng, gross_frac: f64) -> Vec<(Pose, Pose)> {
-        (0..b)
-            .map(|_| {
-                let rg = r.rot();
-                let tg = Vector3::new(300.0 * r.u() - 150.0, 300.0 * r.u() - 150.0, 600.0 + 600.0 * r.u());
-                let (re, te) = if r.u() < gross_frac {
-                    (r.rot(), tg + Vector3::new(80.0 * r.n(), 80.0 * r.n(), 80.0 * r.n()))
-                } else {
-                    let ax = Vector3::new(r.n(), r.n(), r.n()) * 2f64.to_radians();
-                    let d = Rotation3::from_scaled_axis(ax);
-                    (d.matrix() * rg, tg + Vector3::new(8.0 * r.n(), 8.0 * r.n(), 8.0 * r.n()))
-                };
-                (Pose { r: re, t: te }, Pose { r: rg, t: tg })
+    /// The reference: every query against every point, the squared distance written out,
+    /// the mean in the given order.
+    fn brute(pts: &[Vector3<f64>], a: &Matrix3<f64>, b: &Vector3<f64>) -> f64 {
+        pts.iter()
+            .map(|x| {
+                let q = a * x + b;
+                pts.iter()
+                    .map(|y| {
+                        let (d0, d1, d2) = (y[0] - q[0], y[1] - q[1], y[2] - q[2]);
+                        d0 * d0 + d1 * d1 + d2 * d2
+                    })
+                    .fold(f64::INFINITY, f64::min)
+                    .sqrt()
             })
+            .sum::<f64>()
+            / pts.len() as f64
+    }
+
+    fn rotation(s: &mut u64, angle: f64) -> Matrix3<f64> {
+        let axis = Vector3::new(lcg(s) - 0.5, lcg(s) - 0.5, lcg(s) - 0.4);
+        *Rotation3::from_axis_angle(&Unit::new_normalize(axis), angle).matrix()
+    }
+
+    /// Transforms of both pose distributions (near: mm / deg; gross: any rotation, 80 mm),
+    /// far-away queries and non-rigid maps (a scale, a projection, a collapse to a point).
+    fn transforms(s: &mut u64) -> Vec<(&'static str, Matrix3<f64>, Vector3<f64>)> {
+        let mut v = vec![];
+        for _ in 0..3 {
+            let angle = 0.035 * (lcg(s) - 0.5);
+            let near = rotation(s, angle);
+            let t = Vector3::new(lcg(s) - 0.5, lcg(s) - 0.5, lcg(s) - 0.5);
+            v.push(("near", near, 16.0 * t));
+            let angle = 6.0 * lcg(s);
+            let gross = rotation(s, angle);
+            v.push(("gross", gross, 160.0 * t));
+        }
+        let r = rotation(s, 1.0);
+        v.push(("far", r, Vector3::new(3e3, -1e4, 2e5)));
+        v.push(("scaled", 2.5 * r, Vector3::new(1.0, 2.0, 3.0)));
+        v.push((
+            "plane",
+            Matrix3::new(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0),
+            Vector3::zeros(),
+        ));
+        v.push(("point", Matrix3::zeros(), Vector3::new(5.0, -7.0, 1.0)));
+        v
+    }
+
+    fn check(name: &str, pts: &[Vector3<f64>], s: &mut u64) {
+        let tree = NnTree::new(pts);
+        for (what, a, b) in transforms(s) {
+            let got = tree.mean_nn_distance(&a, &b);
+            let want = brute(pts, &a, &b);
+            assert_eq!(got.to_bits(), want.to_bits(), "{name}, {what}: {got} vs {want}");
+        }
+    }
+
+    fn cloud(n: usize, s: &mut u64, f: impl Fn(f64, f64, f64) -> [f64; 3]) -> Vec<Vector3<f64>> {
+        (0..n)
+            .map(|_| Vector3::from(f(lcg(s), lcg(s), lcg(s))))
             .collect()
     }
 
     #[test]
-    #[ignore]
-    fn profile_add_s() {
-        rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap().install(profile_inner);
-    }
-    fn cpu() -> f64 {
-        let s = std::fs::read_to_string("/proc/thread-self/schedstat").unwrap();
-        s.split_whitespace().next().unwrap().parse::<f64>().unwrap() * 1e-9
-    }
-    fn profile_inner() {
-        let mut r = Rng(5);
-        let pts = ellipsoid(20000, &mut r);
-        for (name, g) in [("near", 0.0), ("realistic", 0.2), ("gross", 1.0)] {
-            let pp = pairs(40, &mut r, g);
-            let t0 = cpu();
-            let model = Model::new("p", &pts, None).unwrap();
-            let _ = model.add_s(&pp[0].0, &pp[0].1);
-            let prep = cpu() - t0;
-            
-            super::STATS.with(|c| c.set([0; 4]));
-            let t0 = cpu();
-            let mut s = 0.0;
-            for (e, gt) in &pp { s += model.add_s(e, gt); }
-            let dt = cpu() - t0;
-            let st = super::STATS.with(|c| c.get());
-            let q = (40 * 20000) as f64;
-            eprintln!("{name:>9}: prep+1 {:.2} ms, {:.1} ns/query, nodes {:.2}, rep leaves {:.2}, cand box tests {:.2}, leaves scanned {:.2} {} [{s}]",
-                prep * 1e3, dt * 1e9 / q, st[0] as f64 / q, st[1] as f64 / q, st[2] as f64 / q, (st[3] % 1000000000) as f64 / q, st[3] / 1000000000);
+    fn random_clouds_of_every_leaf_fill_are_bitwise_brute_force() {
+        let mut s = 3;
+        // one point, two, around one and two leaves, and a few thousand
+        for n in [1, 2, 3, LEAF - 1, LEAF, LEAF + 1, 2 * LEAF + 1, 333, 2500] {
+            let pts = cloud(n, &mut s, |x, y, z| {
+                [100.0 * x - 50.0, 80.0 * y - 40.0, 50.0 * z]
+            });
+            check(&format!("cube {n}"), &pts, &mut s);
         }
-        let _ = PosePairs::new;
+        // a surface (like mesh vertices), far from the origin
+        let pts = cloud(1500, &mut s, |x, y, z| {
+            let v = Vector3::new(x - 0.5, y - 0.5, z - 0.5).normalize();
+            [60.0 * v[0] + 1e5, 40.0 * v[1], 25.0 * v[2] - 3e4]
+        });
+        check("far surface", &pts, &mut s);
+    }
+
+    #[test]
+    fn degenerate_clouds_are_bitwise_brute_force() {
+        let mut s = 11;
+        let same = vec![Vector3::new(1.0, -2.0, 3.0); 150];
+        check("all identical", &same, &mut s);
+        let mut dup = cloud(200, &mut s, |x, y, z| [x, y, z]);
+        let head: Vec<_> = dup[..100].to_vec();
+        dup.extend(head);
+        check("every point twice", &dup, &mut s);
+        let plane = cloud(300, &mut s, |x, y, _| [50.0 * x, 30.0 * y, 0.0]);
+        check("plane", &plane, &mut s);
+        let line = cloud(300, &mut s, |x, _, _| [10.0 * x, -20.0 * x, 5.0 * x]);
+        check("line", &line, &mut s);
+        // a coarse grid: many exact ties between distances
+        let grid: Vec<_> = (0..343)
+            .map(|i| Vector3::new((i % 7) as f64, ((i / 7) % 7) as f64, (i / 49) as f64))
+            .collect();
+        check("grid", &grid, &mut s);
     }
 }
