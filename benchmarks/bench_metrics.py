@@ -7,7 +7,9 @@ measured in the same run.
    points, queried with the GT-posed points, 1 worker). Two pose distributions:
    ``realistic`` (80 % of the estimates within a few mm / degrees of the truth: 2 deg and 8 mm
    per axis; 20 % gross errors: a uniformly random rotation and 80 mm per axis) and
-   ``all gross`` (every estimate a gross error: the worst case).
+   ``all gross`` (every estimate a gross error: the worst case). ``cores used``: our CPU
+   time over our wall time (2.0: both cores were ours; near 1.0: another job held one, and
+   the ratio against the single-threaded baseline is then about half what it would be).
 2. **One call, one pose pair** (issue 16: at least as fast as bop_toolkit's function for every
    metric at 20,000 points): the module functions ``metrics.add/add_s/mssd/mspd/
    reprojection_error`` on one pair, against bop_toolkit's ``add``/``adi``/``mssd``/``mspd``/
@@ -122,12 +124,20 @@ def adi_bop(pts, R_est, t_est, R_gt, t_gt) -> np.ndarray:
 
 def best_time(fn, repeats: int) -> tuple[float, np.ndarray]:
     """Best wall time and the result."""
-    best, result = float("inf"), None
+    best, _, result = best_time_cpu(fn, repeats)
+    return best, result
+
+
+def best_time_cpu(fn, repeats: int) -> tuple[float, float, np.ndarray]:
+    """Best wall time, the process CPU time of that run (all threads) and the result."""
+    best, cpu, result = float("inf"), 0.0, None
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         result = fn()
-        best = min(best, time.perf_counter() - t0)
-    return best, np.asarray(result)
+        dt = time.perf_counter() - t0
+        if dt < best:
+            best, cpu = dt, time.process_time() - c0
+    return best, cpu, np.asarray(result)
 
 
 def rel_diff(a, b) -> float:
@@ -138,7 +148,7 @@ def rel_diff(a, b) -> float:
 def batched(args, rng, figures) -> None:
     print(f"\n1. ADD-S over {args.pairs} pose pairs, model preparation included (best of {args.repeats})")
     print(f"{'points':>7} | {'poses':>10} | {'scipy/pair ms':>13} | {'scipy s':>8} | {'ours s':>8} | "
-          f"{'speed-up':>8} | {'max rel diff':>12}")  # fmt: skip
+          f"{'speed-up':>8} | {'cores used':>10} | {'max rel diff':>12}")  # fmt: skip
     sizes = (20000,) if args.quick else (2000, 20000)
     for n in sizes:
         pts = model_points(n, rng)
@@ -146,21 +156,23 @@ def batched(args, rng, figures) -> None:
             poses = pose_pairs(args.pairs, rng, gross)
             idx = np.zeros(args.pairs, np.int64)
             t_bop, e_bop = best_time(lambda pts=pts, poses=poses: adi_bop(pts, *poses), args.repeats)
-            t_ours, e_ours = best_time(
+            t_ours, cpu_ours, e_ours = best_time_cpu(
                 lambda pts=pts, poses=poses, idx=idx: metrics.ModelSet([pts]).add_s(idx, *poses),
                 max(args.repeats, 3),
             )
+            cores = cpu_ours / t_ours
             rel = rel_diff(e_ours, e_bop)
             speedup = t_bop / t_ours
             print(f"{n:>7} | {name:>10} | {1000 * t_bop / args.pairs:>13.2f} | {t_bop:>8.3f} | "
-                  f"{t_ours:>8.4f} | {speedup:>7.1f}x | {rel:>12.2e}")  # fmt: skip
+                  f"{t_ours:>8.4f} | {speedup:>7.1f}x | {cores:>10.2f} | {rel:>12.2e}")  # fmt: skip
             figures.append({
                 "name": f"ADD-S {n} pts x {args.pairs} pairs, {name}", "value": t_ours, "unit": "s",
                 "baseline": t_bop, "baseline_name": "scipy cKDTree per pair (bop_toolkit adi, 1 worker)",
                 "ratio": t_ours / t_bop,
                 "target": "<= 1/30 at 20,000 points (issue 18)" if n == 20000 else "< 1",
                 "pass": bool((speedup >= 30 if n == 20000 else speedup > 1) and rel <= 1e-9),
-                "speedup": speedup, "max_rel_diff": rel, "load_average": os.getloadavg()[0],
+                "speedup": speedup, "max_rel_diff": rel, "cores_used": cores,
+                "load_average": os.getloadavg()[0],
             })  # fmt: skip
 
 

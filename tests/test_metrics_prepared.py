@@ -71,3 +71,28 @@ def test_kept_models_follow_the_inputs() -> None:
     np.testing.assert_allclose(plain, ref[0], rtol=1e-12)
     np.testing.assert_allclose(sym, np.min(ref, axis=0), rtol=1e-12)
     assert np.all(metrics.mssd(pts, R_e, t_e, R_g, t_g) == plain)  # kept model, same values
+
+
+def test_add_s_exact_on_degenerate_clouds_and_far_queries() -> None:
+    """The leaf-by-leaf search (issue 18) against scipy on clouds that stress it: a single
+    point, two, just past one leaf, all on a plane or a line, every point twice, and
+    estimates metres away from the truth."""
+    rng = np.random.default_rng(5)
+    u = rng.uniform(-50, 50, size=(400, 3))
+    clouds = {
+        "one point": u[:1],
+        "two points": u[:2],
+        "33 points": u[:33],
+        "plane": u * [1.0, 1.0, 0.0],
+        "line": u[:, :1] * [1.0, -2.0, 0.5],
+        "every point twice": np.concatenate([u[:150], u[:150]]),
+    }
+    for name, pts in clouds.items():
+        pts = np.ascontiguousarray(pts)
+        for gross in (False, True):
+            R_e, t_e, R_g, t_g = _poses(rng, 4, gross)
+            t_e = t_e.copy()
+            t_e[0] += [4000.0, -2500.0, 30000.0]  # far away
+            want = _adi(pts, R_e, t_e, R_g, t_g)
+            got = metrics.ModelSet([pts]).add_s(np.zeros(4, np.int64), R_e, t_e, R_g, t_g)
+            np.testing.assert_allclose(got, want, rtol=1e-12, err_msg=f"{name}, gross={gross}")

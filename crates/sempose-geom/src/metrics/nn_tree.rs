@@ -68,8 +68,8 @@ impl Aabb {
     #[inline(always)]
     fn d2_point(&self, q: &[f64; 3]) -> f64 {
         let mut s = 0.0;
-        for k in 0..3 {
-            let g = gap(self.lo[k] - q[k], q[k] - self.hi[k]);
+        for ((&lo, &hi), &qk) in self.lo.iter().zip(&self.hi).zip(q) {
+            let g = gap(lo - qk, qk - hi);
             s += g * g;
         }
         s
@@ -417,9 +417,9 @@ impl NnTree {
             for ((q, x), bd) in qs.iter().zip(own).zip(bounds.iter_mut()) {
                 *bd = d2(q, y[0], y[1], y[2]).min(d2(q, x[0], x[1], x[2]));
                 widest = widest.max(*bd);
-                for d in 0..3 {
-                    qb.lo[d] = qb.lo[d].min(q[d]);
-                    qb.hi[d] = qb.hi[d].max(q[d]);
+                for (d, &qd) in q.iter().enumerate() {
+                    qb.lo[d] = qb.lo[d].min(qd);
+                    qb.hi[d] = qb.hi[d].max(qd);
                 }
             }
             // 3. the leaves that may beat some query's bound
@@ -454,7 +454,6 @@ impl NnTree {
         self.pos.iter().map(|&p| dist[p as usize]).sum::<f64>() / n as f64
     }
 }
-
 
 #[cfg(test)]
 mod tests {
@@ -521,7 +520,11 @@ mod tests {
         for (what, a, b) in transforms(s) {
             let got = tree.mean_nn_distance(&a, &b);
             let want = brute(pts, &a, &b);
-            assert_eq!(got.to_bits(), want.to_bits(), "{name}, {what}: {got} vs {want}");
+            assert_eq!(
+                got.to_bits(),
+                want.to_bits(),
+                "{name}, {what}: {got} vs {want}"
+            );
         }
     }
 
