@@ -422,6 +422,18 @@ fn margin_crop_into(
     }
 }
 
+/// Where the box `pb` with `mx` / `my` margin pixels on each side lies wholly inside the
+/// image: the byte offset of its first pixel in `img.data` and the image's row stride (bytes).
+fn interior_window(
+    img: &ImageView<'_>,
+    pb: &PixelBox,
+    mx: usize,
+    my: usize,
+) -> Option<(usize, usize)> {
+    let inside = pb.x0 >= mx && pb.y0 >= my && pb.x1 + mx <= img.width && pb.y1 + my <= img.height;
+    inside.then(|| (((pb.y0 - my) * img.width + pb.x0 - mx) * 3, img.width * 3))
+}
+
 /// Working memory of [`box_map`], kept per thread: no allocation per box (and no zeroing of
 /// memory that is overwritten).
 #[derive(Default)]
@@ -469,11 +481,19 @@ fn box_map(img: &ImageView<'_>, pb: PixelBox, params: &MbdParams) -> BoxMap {
     let (rh, rw) = resized_size(ch, cw, params.short_edge);
     let seeds = border_seeds(rh, rw, params.seed_step);
     let factor = params.distance_factor(rh, rw);
+    let window = interior_window(img, &pb, mx, my);
     let run = |sc: &mut BoxScratch| {
-        margin_crop_into(img, &pb, mx, my, fill, &mut sc.crop);
-        // Step 3: resize (short edge) and blur.
-        let crop = &sc.crop;
-        resize::resize_bilinear_u8_into(crop, ch, cw, 3, rh, rw, &mut sc.rows, &mut sc.resized);
+        // Step 3: resize (short edge) and blur. A padded crop inside the image is read in
+        // place (the same pixels as its copy).
+        if let Some((start, stride)) = window {
+            let src = &img.data[start..];
+            let (rows, out) = (&mut sc.rows, &mut sc.resized);
+            resize::resize_bilinear_u8_window_into(src, stride, ch, cw, 3, rh, rw, rows, out);
+        } else {
+            margin_crop_into(img, &pb, mx, my, fill, &mut sc.crop);
+            let crop = &sc.crop;
+            resize::resize_bilinear_u8_into(crop, ch, cw, 3, rh, rw, &mut sc.rows, &mut sc.resized);
+        }
         let (ksize, sigma) = (params.blur_ksize, params.blur_sigma);
         let (resized, tmp, blurred) = (&sc.resized, &mut sc.blur_tmp, &mut sc.blurred);
         blur::gaussian_blur_u8_into(resized, (rh, rw, 3), ksize, sigma, tmp, blurred);

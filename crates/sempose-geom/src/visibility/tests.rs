@@ -455,7 +455,7 @@ fn box_map_equals_baseline() {
         z = splitmix64(z);
         z
     };
-    let mut checked = 0;
+    let (mut checked, mut interior) = (0, 0);
     for (ih, iw, constant) in [
         (97usize, 131usize, false),
         (64, 64, true),
@@ -471,6 +471,11 @@ fn box_map_equals_baseline() {
             [2.0, 3.0, iw as f64 - 1.0, 9.5],
             [5.0, 1.0, 8.0, ih as f64],
             [10.3, 11.7, 10.9, 12.1],
+            // Inside with their margins (read in place), and just not (one margin pixel out).
+            [20.0, 15.0, 60.0, 50.0],
+            [3.0, 3.0, iw as f64 - 3.0, ih as f64 - 3.0],
+            [4.5, 2.0, iw as f64 - 4.2, ih as f64 - 2.0],
+            [2.0, 3.0, iw as f64 - 3.0, ih as f64 - 3.0],
         ];
         for _ in 0..14 {
             let r = |v: u64, n: usize| {
@@ -502,10 +507,20 @@ fn box_map_equals_baseline() {
                     "{b:?} {p:?}"
                 );
                 checked += 1;
+                let (mx, my) = (
+                    (p.margin * pb.width() as f64).ceil() as usize,
+                    (p.margin * pb.height() as f64).ceil() as usize,
+                );
+                let small = (pb.width() + 1) * (pb.height() + 1) <= p.small_box_area;
+                interior += (!small && interior_window(&img, &pb, mx, my).is_some()) as usize;
             }
         }
     }
-    assert!(checked > 80, "{checked}");
+    // Both paths (read in place / margin copy) are compared.
+    assert!(
+        checked > 80 && interior >= 10 && checked - interior >= 40,
+        "{checked} {interior}"
+    );
 }
 
 /// The RGB fast path of the 8-bit resize (pixel pairs, shifted at the borders) equals the
@@ -529,11 +544,31 @@ fn resize_u8_equals_baseline() {
                     (z & 0xff) as u8
                 })
                 .collect();
+            let want = baseline::resize::resize_bilinear_u8(&img, h, w, c, dh, dw);
             assert_eq!(
                 resize_bilinear_u8(&img, h, w, c, dh, dw),
-                baseline::resize::resize_bilinear_u8(&img, h, w, c, dh, dw),
+                want,
                 "{h}x{w}x{c} -> {dh}x{dw}"
             );
+            // The same image as a window of a wider one, read in place.
+            let stride = (w + 5) * c;
+            let mut wide = vec![0u8; 2 + h * stride];
+            for y in 0..h {
+                let o = 2 + y * stride;
+                wide[o..o + w * c].copy_from_slice(&img[y * w * c..(y + 1) * w * c]);
+            }
+            let (mut rows, mut out) = (Vec::new(), Vec::new());
+            let src = &wide[2..];
+            resize::resize_bilinear_u8_window_into(
+                src, stride, h, w, c, dh, dw, &mut rows, &mut out,
+            );
+            assert_eq!(out, want, "window {h}x{w}x{c} -> {dh}x{dw}");
         }
+    }
+    // The AVX2 horizontal step covers most of the 220 -> 150 row of the per-box procedure
+    // (so the comparisons above exercise it), where the CPU has AVX2.
+    #[cfg(target_arch = "x86_64")]
+    if let Some(n) = resize::avx2_coverage(220, 3, 150) {
+        assert!(n >= 400, "{n} of 450");
     }
 }
