@@ -63,6 +63,10 @@ ROWS: dict[str, str] = {
     "E0": "centre sampling",
 }
 
+#: The order in which rows get their extra seeds: first the rows that issue 17 names for the
+#: comparison with A0 (the paper's largest effects), then the rest.
+EXTRA_SEED_ORDER = ("D0", "C1", "E0", "B0", "C0", "C2", "A0")
+
 #: The paper's numbers on YCB-V: AUC ADD-S, AUC ADD(-S), mean t error (cm), mean R error (deg).
 PAPER: dict[str, tuple[float, float, float, float]] = {
     "A0": (92.2, 85.2, 2.06, 24.52),
@@ -858,7 +862,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not queue and not running and not extra_done:
             extra_done = True
             summary = summarize(results)
-            for row in rows:
+            for row in sorted(rows, key=EXTRA_SEED_ORDER.index):
                 c = summary.get(row, {}).get("columns", {}).get("auc_adds_vocap", {})
                 if row != "A0" and c.get("exceeds") is False:
                     queue += [(row, s) for s in range(args.seeds, args.extra_seeds)]
