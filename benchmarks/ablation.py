@@ -63,6 +63,13 @@ ROWS: dict[str, str] = {
     "E0": "centre sampling",
 }
 
+#: Control runs (not rows of the paper's table; run with ``--rows A0g``): A0 with the paper's
+#: geodesic rotation loss instead of this study's chordal loss, the loss that C0's quaternion
+#: angle loss resembles, to separate C0's representation from its loss.
+CONTROLS: dict[str, tuple[str, dict[str, Any]]] = {
+    "A0g": ("full SEMPose, geodesic rotation loss", {"loss": {"rotation_loss": "geodesic"}}),
+}
+
 #: The order in which rows get their extra seeds: first the rows that issue 17 names for the
 #: comparison with A0 (the paper's largest effects), then the rest.
 EXTRA_SEED_ORDER = ("D0", "C1", "E0", "B0", "C0", "C2", "A0")
@@ -256,7 +263,10 @@ def run_spec(
 
     cfg = copy.deepcopy(BASE_CONFIG)
     cfg["data"]["root"] = str(root)
-    cfg["model_overrides"]["ablations"] = [] if row == "A0" else [row]
+    cfg["model_overrides"]["ablations"] = [] if row in ("A0", *CONTROLS) else [row]
+    if row in CONTROLS:
+        for key, val in CONTROLS[row][1].items():
+            cfg["model_overrides"][key] = {**cfg["model_overrides"].get(key, {}), **val}
     cfg["schedule"]["seed"] = int(seed)
     # learning curves on the last training scene, held out of training (never on the test split,
     # DESIGN.md §7); data too small for two scenes (the smoke test) draws them from the test split
@@ -752,7 +762,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.worker:
         return worker(Path(args.worker))
     rows = _parse_list(args.rows)
-    bad = [r for r in rows if r not in ROWS]
+    bad = [r for r in rows if r not in ROWS and r not in CONTROLS]
     if bad:
         p.error(f"--rows: unknown rows {bad}; expected some of {list(ROWS)}")
     if args.seeds < 1 or args.parallel < 1 or not args.cpu_minutes > 0 or args.val_points < 1:

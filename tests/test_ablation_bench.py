@@ -166,3 +166,20 @@ def test_injected_objects_come_out_of_sempose_postprocessing_one_each():
             assert len(torch.unique(dets["boxes"], dim=0)) == n
     with pytest.raises(SystemExit, match="too small"):
         bo.object_cells(4, 4, 5)
+
+
+def test_control_run_changes_only_the_rotation_loss(tmp_path):
+    """The A0g control (A0 with the paper's geodesic loss) differs from A0 in that one key."""
+    ab = load("ablation")
+    (tmp_path / "train_pbr" / "000000").mkdir(parents=True)
+    (tmp_path / "train_pbr" / "000001").mkdir()
+    a0 = ab.run_spec("A0", 0, tmp_path, 7.0, 4, None)["config"]
+    ctl = ab.run_spec("A0g", 0, tmp_path, 7.0, 4, None)["config"]
+    assert a0["model_overrides"]["loss"]["rotation_loss"] == "chordal"
+    assert ctl["model_overrides"]["loss"]["rotation_loss"] == "geodesic"
+    ctl["model_overrides"]["loss"]["rotation_loss"] = "chordal"
+    assert ctl == a0
+    # the learning curves use the last training scene, held out of training
+    assert a0["data"]["val"]["split"] == "train_pbr" and a0["data"]["val"]["scenes"] == [1]
+    with pytest.raises(SystemExit):
+        ab.main(["--rows", "A0x", "--out", str(tmp_path / "o")])  # unknown rows: a usage error
