@@ -70,6 +70,9 @@ CONTROLS: dict[str, tuple[str, dict[str, Any]]] = {
     "A0g": ("full SEMPose, geodesic rotation loss", {"loss": {"rotation_loss": "geodesic"}}),
 }
 
+#: Every runnable row, the paper's first (the order of tables and plots).
+ALL_ROWS: list[str] = [*ROWS, *CONTROLS]
+
 #: The order in which rows get their extra seeds: first the rows that issue 17 names for the
 #: comparison with A0 (the paper's largest effects), then the rest.
 EXTRA_SEED_ORDER = ("D0", "C1", "E0", "B0", "C0", "C2", "A0")
@@ -559,7 +562,7 @@ def markdown(
     lines += ["", "## Every run", "", "| row | seed | steps | CPU min | wall min (train) | s/step (CPU) | "
               + " | ".join(c[1] for c in COLUMNS) + " |", "|---|---:|---:|---:|---:|---:|"
               + "---:|" * len(COLUMNS)]  # fmt: skip
-    for r in sorted(results, key=lambda r: (list(ROWS).index(r["row"]), r["seed"])):
+    for r in sorted(results, key=lambda r: (ALL_ROWS.index(r["row"]), r["seed"])):
         lines.append(
             f"| {r['row']} | {r['seed']} | {r['steps']} | {r['cpu_min']:.2f} | {r['wall_min_train']:.1f} | "
             f"{r['s_per_step_cpu']:.3f} | "
@@ -637,8 +640,8 @@ def plot_curves(results: Sequence[Mapping[str, Any]], path: Path, runs_dir: Path
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
-    colors = {row: f"C{i}" for i, row in enumerate(ROWS)}
-    for r in sorted(results, key=lambda r: (list(ROWS).index(r["row"]), r["seed"])):
+    colors = {row: f"C{i}" for i, row in enumerate(ALL_ROWS)}
+    for r in sorted(results, key=lambda r: (ALL_ROWS.index(r["row"]), r["seed"])):
         first = r["seed"] == min(q["seed"] for q in results if q["row"] == r["row"])
         label = r["row"] if first else None
         if runs_dir is not None:
