@@ -20,10 +20,11 @@ from scipy.spatial.transform import Rotation
 from bop_fixtures import HEIGHT, K_DEFAULT, WIDTH, make_meshes
 from sempose import metrics
 from sempose.data.bop import BopWriter
-from sempose.data.results import READ_ROTATION_TOL, Results, read_results, write_results
+from sempose.data.results import Results, read_results, write_results
 from sempose.errors import DatasetError, InvalidInputError
 from sempose.evaluation import EvalConfig, PairTable, evaluate
 from sempose.evaluation.matching import effective_errors, match_at
+from sempose.metrics import EVAL_ROTATION_TOL as READ_ROTATION_TOL
 
 HEADER = "scene_id,im_id,obj_id,score,R,t,time\n"
 

@@ -36,7 +36,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sempose.data.bop import BopDataset, atomic_write_text
+    from sempose import atomic
+    from sempose.data.bop import BopDataset
     from sempose.errors import InvalidInputError
     from sempose.evaluation.targets import read_image_list, targets_from_images
 
@@ -47,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
     targets = targets_from_images(split, images, args.visib_gt_min, source=str(args.images))
     if args.out.is_dir():
         raise InvalidInputError(f"--out: {args.out} is a folder, expected a .json file path")
-    atomic_write_text(args.out, json.dumps(targets, indent=0) + "\n")
+    atomic.write_text(args.out, json.dumps(targets, indent=0) + "\n", fsync=False)
     n_img = len({(t["scene_id"], t["im_id"]) for t in targets})
     n_inst = sum(t["inst_count"] for t in targets)
     print(f"wrote {args.out}: {len(targets)} targets ({n_inst} instances) in {n_img} images")

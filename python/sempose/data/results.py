@@ -1,4 +1,4 @@
-"""BOP results CSV: strict reader and atomic writer (DESIGN §6).
+"""BOP results CSV: strict reader and atomic writer (docs/design.md, "BOP formats").
 
 Format (one pose estimate per row)::
 
@@ -12,12 +12,12 @@ Format (one pose estimate per row)::
 The reader is strict: every malformed row raises :class:`sempose.DatasetError` with
 ``<file>:<line>:`` and the reason; nothing is dropped. Checks: header, exactly 7 fields, integer
 ids ≥ 0 written with ASCII digits only and below 2⁶³, finite numbers, R a rotation
-(``max|RᵀR − I| ≤ rot_tol``, ``|det R − 1| ≤ rot_tol`` and ``det R > 0``; reading defaults to
-:data:`READ_ROTATION_TOL` = 0.1, since real BOP files, ground truth included, are orthonormal
-only to about 1e-2 and are scored as given), ``obj_id`` among the known objects, ``(scene_id, im_id)`` in the
-split, and one time per image (rows of an image agree within :data:`TIME_TOL` = 1 ms, as in
-bop_toolkit). The checks that need a dataset run when ``obj_ids``/``image_ids`` are given
-(:func:`read_results` with a split does it for you).
+(:func:`first_non_rotation`; reading defaults to :data:`sempose.metrics.EVAL_ROTATION_TOL` = 0.1,
+since real BOP files, ground truth included, are orthonormal only to about 1e-2 and are scored
+as given), ``obj_id`` among the known objects, ``(scene_id, im_id)`` in the split, and one time
+per image (rows of an image agree within :data:`TIME_TOL` = 1 ms, as in bop_toolkit). The checks
+that need a dataset run when ``obj_ids``/``image_ids`` are given (:func:`read_results` with a
+split does it for you).
 """
 
 from __future__ import annotations
@@ -31,15 +31,15 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from sempose.data.bop import atomic_write_text
+from sempose import atomic
 from sempose.errors import DatasetError, InvalidInputError
+from sempose.metrics import EVAL_ROTATION_TOL, ROTATION_TOL
 
 __all__ = [
     "HEADER",
-    "READ_ROTATION_TOL",
-    "ROTATION_TOL",
     "TIME_TOL",
     "Results",
+    "first_non_rotation",
     "parse_results_filename",
     "read_results",
     "results_filename",
@@ -48,15 +48,11 @@ __all__ = [
 
 HEADER = "scene_id,im_id,obj_id,score,R,t,time"
 FIELDS = tuple(HEADER.split(","))
-ROTATION_TOL = 1e-4
-"""Tolerance of the writer's rotation check (:func:`write_results`): ``max|RᵀR − I| ≤ 1e-4`` and
-``|det R − 1| ≤ 1e-4`` (the strict tolerance of the Rust metrics core)."""
-READ_ROTATION_TOL = 0.1
-"""Default tolerance of the reader (:func:`read_results`) and of ``sempose eval --rot-tol``:
-real BOP result files and ground truth are orthonormal only to about 1e-2 (bop_toolkit's LM-O
-test file: 1,067 of 1,445 rows beyond 1e-4, up to 1.4e-2) and bop_toolkit scores them as given;
-a defect above 0.1, or ``det R <= 0``, is clearly not a rotation. Equals
-:data:`sempose.metrics.EVAL_ROTATION_TOL`."""
+# Tolerances of the rotation check come from the Rust core (sempose.metrics): the writer uses the
+# strict ROTATION_TOL (1e-4); the reader and `sempose eval --rot-tol` default to EVAL_ROTATION_TOL
+# (0.1), because real BOP result files and ground truth are orthonormal only to about 1e-2
+# (bop_toolkit's LM-O test file: 1,067 of 1,445 rows beyond 1e-4, up to 1.4e-2) and bop_toolkit
+# scores them as given; a defect above 0.1, or det R <= 0, is clearly not a rotation.
 _INT64_MAX = 2**63 - 1
 TIME_TOL = 1e-3
 """Largest difference (s) between the times given on the rows of one image (bop_toolkit's)."""
@@ -156,12 +152,27 @@ def parse_results_filename(path: str | os.PathLike[str]) -> tuple[str, str, str]
     return (method, dataset, split) if dataset and split else None
 
 
-def _rotation_defect(R: _F64) -> tuple[_F64, _F64]:
-    """Per-row ``max|RᵀR − I|`` and ``|det R − 1|``."""
+def first_non_rotation(R: _F64, tol: float) -> tuple[int, str] | None:
+    """The first of ``R`` (N, 3, 3) that is not a rotation, with the reason; ``None`` if all are.
+
+    A rotation here has ``det R > 0``, ``max|RᵀR − I| <= tol`` and ``|det R − 1| <= tol``. The
+    reason reads after "... is not a rotation" in the callers' messages (results CSV reader and
+    writer, the evaluator's GT and estimates): this is the one place of the rule in Python."""
+    if len(R) == 0:
+        return None
     RtR = np.einsum("nji,njk->nik", R, R)
-    orth = np.abs(RtR - np.eye(3)).reshape(len(R), 9).max(axis=1, initial=0.0)
-    det = np.abs(np.linalg.det(R) - 1.0) if len(R) else np.zeros(0)
-    return orth, det
+    orth = np.abs(RtR - np.eye(3)).reshape(len(R), 9).max(axis=1)
+    det = np.linalg.det(R)
+    bad = _first_bad((orth > tol) | (np.abs(det - 1.0) > tol) | ~(det > 0))
+    if bad is None:
+        return None
+    if not det[bad] > 0:
+        return bad, f": det R = {det[bad]:.3g} <= 0 (a reflection or a degenerate matrix)"
+    return bad, (
+        f" (max|R^T R - I| = {orth[bad]:.3g}, |det R - 1| = {abs(det[bad] - 1.0):.3g}, tolerance "
+        f"{tol:g}; if the rotations are only imprecise, raise it with `sempose eval --rot-tol` / "
+        "rot_tol=...)"
+    )
 
 
 def _first_bad(mask: np.ndarray) -> int | None:
@@ -173,7 +184,7 @@ def read_results(
     path: str | os.PathLike[str],
     obj_ids: Collection[int] | None = None,
     image_ids: Collection[tuple[int, int]] | None = None,
-    rot_tol: float = READ_ROTATION_TOL,
+    rot_tol: float = EVAL_ROTATION_TOL,
     split: Any | None = None,
 ) -> Results:
     """Reads and validates a results CSV (see the module docstring for every check).
@@ -181,7 +192,8 @@ def read_results(
     ``obj_ids``: the known object ids (e.g. ``BopDataset.obj_ids``); ``image_ids``: the images of
     the split as ``(scene_id, im_id)``; ``split``: a :class:`sempose.data.bop.BopSplit` to take
     ``image_ids`` from (and ``obj_ids`` from its dataset when not given). ``None`` skips that
-    check. ``rot_tol``: tolerance of the rotation check (default :data:`READ_ROTATION_TOL`).
+    check. ``rot_tol``: tolerance of the rotation check (default
+    :data:`sempose.metrics.EVAL_ROTATION_TOL`).
     Raises :class:`sempose.DatasetError` ``"<file>:<line>: <reason>"`` on the first bad row.
     """
     path = Path(path)
@@ -267,20 +279,9 @@ def read_results(
     t = to_float(t_s, 3, "t").reshape(n, 3)
     time = to_float(time_s, 1, "time")
 
-    orth, det = _rotation_defect(R)
-    bad = _first_bad(np.linalg.det(R) <= 0) if n else None
-    if bad is not None:
-        raise DatasetError(
-            f"{path}:{bad + 2}: R is not a rotation: det R = {np.linalg.det(R[bad]):.3g} <= 0 "
-            "(a reflection or a degenerate matrix)"
-        )
-    bad = _first_bad((orth > rot_tol) | (det > rot_tol))
-    if bad is not None:
-        raise DatasetError(
-            f"{path}:{bad + 2}: R is not a rotation (max|R^T R - I| = {orth[bad]:.3g}, "
-            f"|det R - 1| = {det[bad]:.3g}, tolerance {rot_tol:g}; if the file's rotations are "
-            "only imprecise, raise it with `sempose eval --rot-tol` / read_results(rot_tol=...))"
-        )
+    bad_r = first_non_rotation(R, rot_tol)
+    if bad_r is not None:
+        raise DatasetError(f"{path}:{bad_r[0] + 2}: R is not a rotation{bad_r[1]}")
     bad = _first_bad((time < 0) & (time != -1))
     if bad is not None:
         raise DatasetError(f"{path}:{bad + 2}: time must be >= 0 or -1 (unknown), got {time[bad]:g}")
@@ -341,10 +342,9 @@ def write_results(path: str | os.PathLike[str], results: Results, rot_tol: float
         bad = _first_bad(nonfinite.any(axis=1))
         if bad is not None:
             raise InvalidInputError(f"results row {bad}: {name} is not finite")
-    orth, det = _rotation_defect(results.R)
-    bad = _first_bad((orth > rot_tol) | (det > rot_tol))
-    if bad is not None:
-        raise InvalidInputError(f"results row {bad}: R is not a rotation (tolerance {rot_tol:g})")
+    bad_r = first_non_rotation(results.R, rot_tol)
+    if bad_r is not None:
+        raise InvalidInputError(f"results row {bad_r[0]}: R is not a rotation{bad_r[1]}")
     bad = _first_bad((results.scene_id < 0) | (results.im_id < 0) | (results.obj_id < 0))
     if bad is not None:
         raise InvalidInputError(f"results row {bad}: ids must be non-negative")
@@ -365,5 +365,5 @@ def write_results(path: str | os.PathLike[str], results: Results, rot_tol: float
             + " ".join(map(_fmt, results.t[i]))
             + f",{_fmt(results.time[i])}"
         )
-    atomic_write_text(path, "\n".join(out) + "\n")
+    atomic.write_text(path, "\n".join(out) + "\n", fsync=False)  # many small files: no fsync
     return path

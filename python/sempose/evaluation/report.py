@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from sempose.data.bop import atomic_write_bytes, atomic_write_text
+from sempose import atomic
 from sempose.evaluation.evaluator import EvalResult
 
 __all__ = ["format_table", "write_report", "plot_curves"]
@@ -111,7 +111,7 @@ def plot_curves(result: EvalResult, out_dir: str | os.PathLike[str]) -> list[Pat
         fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
         plt.close(fig)
         p = out / name
-        atomic_write_bytes(p, buf.getvalue())
+        atomic.write_bytes(p, buf.getvalue(), fsync=False)
         paths.append(p)
 
     fig, ax = plt.subplots(figsize=(5.5, 4))
@@ -178,7 +178,8 @@ def write_report(result: EvalResult, out_dir: str | os.PathLike[str], plots: boo
     out.mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {}
     mpath = out / "metrics.json"
-    atomic_write_text(mpath, json.dumps(_json_safe(result.metrics), indent=2, allow_nan=False) + "\n")
+    text = json.dumps(_json_safe(result.metrics), indent=2, allow_nan=False) + "\n"
+    atomic.write_text(mpath, text, fsync=False)
     paths["metrics"] = mpath
     if plots:
         for p in plot_curves(result, out):

@@ -1,64 +1,31 @@
-"""BOP dataset reader and writer (DESIGN §6).
+"""Reading a BOP dataset: :class:`BopDataset` (root, models, cameras) and :class:`BopSplit`
+(one split's images and ground truth); the layout is in :mod:`sempose.data.bop`.
 
-Layout handled (``root`` is a dataset folder such as ``lmo/`` or ``ycbv/``)::
-
-    camera.json | camera_*.json        intrinsics of the sensor (fx, fy, cx, cy, width, height, depth_scale)
-    models/ (models_eval/, ...)        models_info.json + obj_{obj_id:06d}.ply (mm, colours, normals)
-    test_targets_bop19.json            [{scene_id, im_id, obj_id, inst_count}, ...]
-    <split>/{scene_id:06d}/            one folder per scene of a split (train_pbr, test, ...)
-        scene_camera.json              {im_id: {cam_K (9, row-major), depth_scale, ...}}
-        scene_gt.json                  {im_id: [{obj_id, cam_R_m2c (9, row-major), cam_t_m2c (3, mm)}]}
-        scene_gt_info.json             {im_id: [{bbox_obj, bbox_visib (x,y,w,h px), px_count_*, visib_fract}]}
-        rgb/ | gray/                   {im_id:06d}.png | .jpg | .tif
-        depth/                         {im_id:06d}.png, uint16, value · depth_scale = mm
-        mask/, mask_visib/             {im_id:06d}_{gt_idx:06d}.png, gt_idx = index in scene_gt
-
-Conventions: millimetres everywhere, ``x_cam = R @ x_model + t``; JSON keys are strings of
-integers (converted to ``int`` by the reader). Every missing or malformed file raises
+A split's index of ``(scene_id, im_id)`` is built from each scene's ``scene_camera.json`` once;
+``scene_gt.json``/``scene_gt_info.json`` are parsed once per scene on first use into compact numpy
+arrays. No per-image directory scans. Every missing or malformed file raises
 :class:`sempose.DatasetError` naming the file.
-
-Reading (:class:`BopDataset`, :class:`BopSplit`): a split's index of ``(scene_id, im_id)`` is built
-from each scene's ``scene_camera.json`` once; ``scene_gt.json``/``scene_gt_info.json`` are parsed
-once per scene on first use into compact numpy arrays. No per-image directory scans.
-
-Writing (:class:`BopWriter`): every file is written atomically (temporary file + ``os.replace``);
-per-image and per-scene functions touch disjoint files, so worker processes can write different
-images/scenes of one dataset in parallel.
 """
 
 from __future__ import annotations
 
-import json
 import os
 import threading
-from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, TypedDict
 
 import numpy as np
 import numpy.typing as npt
 
-from sempose import atomic
-from sempose.errors import DatasetError, InvalidInputError
+from sempose.data.bop.files import floats, int_keys, load_json, read_image, scene_name
+from sempose.data.bop.models_info import read_models_info
+from sempose.errors import DatasetError
 
-__all__ = [
-    "BopDataset",
-    "BopSplit",
-    "BopWriter",
-    "GtRecord",
-    "atomic_write_bytes",
-    "atomic_write_text",
-    "compute_model_info",
-    "load_json",
-]
+__all__ = ["BopDataset", "BopSplit", "GtRecord"]
 
 RGB_DIRS = ("rgb", "gray")
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
 DEPTH_EXTS = (".png", ".tif", ".tiff")
-#: Largest plausible object diameter (mm): 10 m. BOP objects are 40-500 mm; a larger value is
-#: a unit error (e.g. µm) or a corrupt file, and would make every pose pass the ADD(-S) test.
-MAX_DIAMETER_MM = 1.0e4
-INFO_FIELDS = ("bbox_obj", "bbox_visib", "px_count_all", "px_count_valid", "px_count_visib", "visib_fract")
 
 
 class GtRecord(TypedDict, total=False):
@@ -82,92 +49,9 @@ class GtRecord(TypedDict, total=False):
     visib_fract: float
 
 
-# ----------------------------------------------------------------------------------------------
-# Small file helpers (shared by the results CSV and the evaluation report)
-
-
-def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
-    """Writes ``data`` to ``path`` atomically (:func:`sempose.atomic.write_bytes`, no fsync: the
-    dataset and result files are many and small). Parent folders are created."""
-    atomic.write_bytes(path, data, fsync=False)
-
-
-def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
-    """:func:`atomic_write_bytes` for UTF-8 text."""
-    atomic.write_text(path, text, fsync=False)
-
-
-def load_json(path: str | os.PathLike[str]) -> Any:
-    """Parses a JSON file; a missing or malformed file raises :class:`DatasetError` naming it."""
-    path = Path(path)
-    try:
-        with open(path, "rb") as f:
-            return json.load(f)
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: file not found") from None
-    except json.JSONDecodeError as exc:
-        raise DatasetError(
-            f"{path}: invalid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}"
-        ) from None
-    except OSError as exc:
-        raise DatasetError(f"{path}: cannot read: {exc}") from None
-
-
-def _int_keys(data: Any, path: Path) -> dict[int, Any]:
-    if not isinstance(data, dict):
-        raise DatasetError(f"{path}: expected a JSON object keyed by integer ids")
-    out: dict[int, Any] = {}
-    for k, v in data.items():
-        try:
-            out[int(k)] = v
-        except (TypeError, ValueError):
-            raise DatasetError(f"{path}: key {k!r} is not an integer id") from None
-    return out
-
-
-def _floats(value: Any, n: int, path: Path, what: str) -> npt.NDArray[np.float64]:
-    try:
-        arr = np.asarray(value, dtype=np.float64).reshape(-1)
-    except (TypeError, ValueError):
-        raise DatasetError(f"{path}: {what} is not a list of numbers") from None
-    if arr.size != n:
-        raise DatasetError(f"{path}: {what} has {arr.size} values, expected {n}")
-    if not np.all(np.isfinite(arr)):
-        raise DatasetError(f"{path}: {what} contains a non-finite value")
-    return arr
-
-
-def _read_image(path: Path, flags: int) -> np.ndarray:
-    import cv2
-
-    if not path.is_file():
-        raise DatasetError(f"{path}: file not found")
-    img = cv2.imread(str(path), flags)
-    if img is None:
-        raise DatasetError(f"{path}: cannot decode image")
-    return img
-
-
-def _write_image(path: Path, img: np.ndarray, params: Sequence[int] = ()) -> None:
-    import cv2
-
-    ok, buf = cv2.imencode(path.suffix, img, list(params))
-    if not ok:
-        raise InvalidInputError(f"cannot encode image for {path}")
-    atomic_write_bytes(path, buf.tobytes())
-
-
-def _scene_name(scene_id: int) -> str:
-    return f"{int(scene_id):06d}"
-
-
-# ----------------------------------------------------------------------------------------------
-# Reader
-
-
 def _stack(values: list[Any], n: int, path: Path, where: Any) -> npt.NDArray[np.float64]:
     """``(len(values), n)`` float64 from lists of ``n`` finite numbers; on any defect, the first bad
-    item is reported through :func:`_floats` (``where(i)`` names item ``i``)."""
+    item is reported through :func:`floats` (``where(i)`` names item ``i``)."""
     if not values:
         return np.zeros((0, n), np.float64)
     try:
@@ -176,7 +60,7 @@ def _stack(values: list[Any], n: int, path: Path, where: Any) -> npt.NDArray[np.
         arr = None
     if arr is None or arr.shape != (len(values), n) or not np.isfinite(arr).all():
         for i, v in enumerate(values):
-            _floats(v, n, path, where(i))
+            floats(v, n, path, where(i))
         raise DatasetError(f"{path}: malformed numeric values")  # not reached: _floats raised
     return arr
 
@@ -296,7 +180,7 @@ class BopSplit:
         self._image_ids: list[tuple[int, int]] = []
         for sid in scenes:
             cam_path = self.scene_dir(sid) / "scene_camera.json"
-            cams = _int_keys(load_json(cam_path), cam_path)
+            cams = int_keys(load_json(cam_path), cam_path)
             parsed: dict[int, dict[str, Any]] = {}
             ims = sorted(cams)
             entries = [cams[im] for im in ims]
@@ -311,11 +195,11 @@ class BopSplit:
                 entry["K"] = Ks[k].reshape(3, 3)
                 entry["depth_scale"] = float(c.get("depth_scale", 1.0))
                 if "cam_R_w2c" in c:
-                    entry["cam_R_w2c"] = _floats(
+                    entry["cam_R_w2c"] = floats(
                         c["cam_R_w2c"], 9, cam_path, f"image {im} cam_R_w2c"
                     ).reshape(3, 3)
                 if "cam_t_w2c" in c:
-                    entry["cam_t_w2c"] = _floats(c["cam_t_w2c"], 3, cam_path, f"image {im} cam_t_w2c")
+                    entry["cam_t_w2c"] = floats(c["cam_t_w2c"], 3, cam_path, f"image {im} cam_t_w2c")
                 parsed[im] = entry
             self._cameras[sid] = parsed
             self._image_ids.extend((sid, im) for im in sorted(parsed))
@@ -366,7 +250,7 @@ class BopSplit:
     # -- paths -------------------------------------------------------------------------------
     def scene_dir(self, scene_id: int) -> Path:
         """Folder of one scene: ``<root>/<split>/{scene_id:06d}``."""
-        return self.path / _scene_name(scene_id)
+        return self.path / scene_name(scene_id)
 
     def scene_gt_path(self, scene_id: int) -> Path:
         """``scene_gt.json`` of a scene."""
@@ -431,8 +315,8 @@ class BopSplit:
                 if sg is None:
                     gt_path = self.scene_gt_path(scene_id)
                     info_path = self.scene_gt_info_path(scene_id)
-                    gt = _int_keys(load_json(gt_path), gt_path)
-                    gt_info = _int_keys(load_json(info_path), info_path) if info else None
+                    gt = int_keys(load_json(gt_path), gt_path)
+                    gt_info = int_keys(load_json(info_path), info_path) if info else None
                     sg = _SceneGt(gt, gt_info, gt_path, info_path)
                     cache[scene_id] = sg
         return sg
@@ -494,7 +378,7 @@ class BopSplit:
         import cv2
 
         path = self.rgb_path(scene_id, im_id)
-        img = _read_image(path, cv2.IMREAD_UNCHANGED)
+        img = read_image(path, cv2.IMREAD_UNCHANGED)
         if img.dtype == np.uint16:
             img = (img // 257).astype(np.uint8)
         elif img.dtype != np.uint8:
@@ -520,7 +404,7 @@ class BopSplit:
         import cv2
 
         path = self.depth_path(scene_id, im_id)
-        img = _read_image(path, cv2.IMREAD_ANYDEPTH)
+        img = read_image(path, cv2.IMREAD_ANYDEPTH)
         if img.ndim != 2:
             raise DatasetError(f"{path}: depth must have one channel, got shape {img.shape}")
         scale = self.camera(scene_id, im_id)["depth_scale"]
@@ -531,7 +415,7 @@ class BopSplit:
 
         self._check(scene_id, im_id)
         path = self.mask_path(scene_id, im_id, gt_idx, visib)
-        img = _read_image(path, cv2.IMREAD_GRAYSCALE)
+        img = read_image(path, cv2.IMREAD_GRAYSCALE)
         return img > 0
 
     def mask(self, scene_id: int, im_id: int, gt_idx: int) -> npt.NDArray[np.bool_]:
@@ -544,7 +428,7 @@ class BopSplit:
 
 
 class BopDataset:
-    """A BOP dataset folder (see the module docstring for the layout).
+    """A BOP dataset folder (layout: :mod:`sempose.data.bop`).
 
     ``models_dir`` is the model folder used by :meth:`model`, :meth:`model_points` and
     :attr:`models_info` (``"models"``; evaluation uses ``"models_eval"`` where it exists).
@@ -585,21 +469,7 @@ class BopDataset:
         present, ``symmetries_discrete`` (list of 16 floats: row-major 4×4, t in mm) and
         ``symmetries_continuous`` (list of ``{axis: [3], offset: [3] mm}``), as in the file."""
         if self._models_info is None:
-            path = self.models_info_path
-            info = _int_keys(load_json(path), path)
-            for oid, v in info.items():
-                if not isinstance(v, dict) or "diameter" not in v:
-                    raise DatasetError(f"{path}: object {oid}: missing diameter")
-                try:
-                    d = float(v["diameter"])
-                except (TypeError, ValueError):
-                    raise DatasetError(f"{path}: object {oid}: diameter is not a number") from None
-                if not np.isfinite(d) or d <= 0 or d > MAX_DIAMETER_MM:
-                    raise DatasetError(
-                        f"{path}: object {oid}: diameter must be positive and at most "
-                        f"{MAX_DIAMETER_MM:g} mm, got {d}"
-                    )
-            self._models_info = info
+            self._models_info = read_models_info(self.models_info_path)
         return self._models_info
 
     @property
@@ -733,285 +603,3 @@ class BopDataset:
                 raise DatasetError(f"{p}: target {i}: inst_count must be >= 1")
             out.append(rec)
         return out
-
-
-# ----------------------------------------------------------------------------------------------
-# Writer
-
-
-def compute_model_info(mesh: Any) -> dict[str, float]:
-    """``models_info`` entry of a mesh (mm): ``diameter`` (largest distance between two vertices,
-    exact, over the convex hull), ``min_x/y/z`` and ``size_x/y/z`` of the bounding box."""
-    from scipy.spatial.distance import pdist
-
-    pts = np.asarray(mesh.vertices, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
-        raise InvalidInputError(f"mesh: expected vertices of shape (P, 3), got {pts.shape}")
-    cand = pts
-    if len(pts) > 4:
-        try:
-            from scipy.spatial import ConvexHull
-
-            cand = pts[ConvexHull(pts).vertices]
-        except Exception:  # flat or degenerate point sets: fall back to all points
-            cand = pts
-    diameter = float(pdist(cand).max()) if len(cand) > 1 else 0.0
-    lo, hi = pts.min(0), pts.max(0)
-    size = hi - lo
-    return {
-        "diameter": diameter,
-        "min_x": float(lo[0]),
-        "min_y": float(lo[1]),
-        "min_z": float(lo[2]),
-        "size_x": float(size[0]),
-        "size_y": float(size[1]),
-        "size_z": float(size[2]),
-    }
-
-
-def _jsonable(v: Any) -> Any:
-    if isinstance(v, np.ndarray):
-        return v.tolist()
-    if isinstance(v, np.generic):
-        return v.item()
-    if isinstance(v, Mapping):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_jsonable(x) for x in v]
-    return v
-
-
-def _dump_id_map(data: Mapping[int, Any]) -> str:
-    """BOP-style JSON object keyed by integer ids: one entry per line, keys sorted."""
-    items = [f'  "{int(k)}": {json.dumps(_jsonable(v))}' for k, v in sorted(data.items())]
-    return "{\n" + ",\n".join(items) + "\n}\n"
-
-
-def _pick(rec: Mapping[str, Any], names: Iterable[str], what: str) -> Any:
-    for n in names:
-        if n in rec:
-            return rec[n]
-    raise InvalidInputError(f"{what}: missing field (one of {', '.join(names)})")
-
-
-def _flat(value: Any, n: int, what: str) -> list[float]:
-    arr = np.asarray(value, dtype=np.float64).reshape(-1)
-    if arr.size != n:
-        raise InvalidInputError(f"{what}: expected {n} values, got shape {np.shape(value)}")
-    if not np.all(np.isfinite(arr)):
-        raise InvalidInputError(f"{what}: non-finite value")
-    return [float(x) for x in arr]
-
-
-class BopWriter:
-    """Writes a dataset in the BOP layout under ``root`` (atomic file writes; see module docs).
-
-    Instances hold only the root path, so they can be pickled to worker processes; different
-    workers must write different images (and each scene's JSON files from one process).
-    """
-
-    def __init__(self, root: str | os.PathLike[str]) -> None:
-        self.root = Path(root)
-        self.root.mkdir(parents=True, exist_ok=True)
-
-    def scene_dir(self, split: str, scene_id: int) -> Path:
-        return self.root / split / _scene_name(scene_id)
-
-    def write_camera(
-        self, K: npt.ArrayLike, width: int, height: int, depth_scale: float = 1.0, name: str = "camera.json"
-    ) -> Path:
-        """Writes ``camera.json``: ``fx, fy, cx, cy`` from ``K`` (3, 3) px, image ``width`` and
-        ``height`` px, ``depth_scale`` (depth png value · depth_scale = mm)."""
-        Km = np.asarray(K, dtype=np.float64)
-        if Km.shape != (3, 3) or not np.all(np.isfinite(Km)):
-            raise InvalidInputError(f"K: expected a finite (3, 3) matrix, got shape {Km.shape}")
-        cam = {
-            "cx": float(Km[0, 2]),
-            "cy": float(Km[1, 2]),
-            "depth_scale": float(depth_scale),
-            "fx": float(Km[0, 0]),
-            "fy": float(Km[1, 1]),
-            "height": int(height),
-            "width": int(width),
-        }
-        path = self.root / name
-        atomic_write_text(path, json.dumps(cam, indent=2) + "\n")
-        return path
-
-    def write_models(
-        self,
-        meshes: Mapping[int, Any],
-        models_info: Mapping[int, Mapping[str, Any]] | None = None,
-        subdir: str = "models",
-    ) -> Path:
-        """Writes ``<subdir>/obj_{id:06d}.ply`` (binary PLY, mm, with vertex normals and vertex
-        colours when the mesh has them) and ``<subdir>/models_info.json``.
-
-        ``models_info[obj_id]`` may give any BOP fields (``symmetries_discrete`` as 4×4 arrays or
-        flat lists of 16, ``symmetries_continuous`` as ``{axis, offset}``); ``diameter``, ``min_*``
-        and ``size_*`` missing from it are computed from the mesh. Returns the info path."""
-        from trimesh.exchange.ply import export_ply
-
-        d = self.root / subdir
-        info_out: dict[int, dict[str, Any]] = {}
-        for oid, mesh in sorted(meshes.items()):
-            oid = int(oid)
-            data = export_ply(mesh, encoding="binary", vertex_normal=len(getattr(mesh, "faces", [])) > 0)
-            atomic_write_bytes(d / f"obj_{oid:06d}.ply", data)
-            info = dict(compute_model_info(mesh))
-            given = dict((models_info or {}).get(oid, {}))
-            if "symmetries_discrete" in given:
-                given["symmetries_discrete"] = [
-                    _flat(s, 16, f"models_info[{oid}].symmetries_discrete")
-                    for s in given["symmetries_discrete"]
-                ]
-            if "symmetries_continuous" in given:
-                given["symmetries_continuous"] = [
-                    {
-                        "axis": _flat(s["axis"], 3, f"models_info[{oid}] axis"),
-                        "offset": _flat(s.get("offset", [0, 0, 0]), 3, f"models_info[{oid}] offset"),
-                    }
-                    for s in given["symmetries_continuous"]
-                ]
-            info.update(_jsonable(given))
-            info_out[oid] = info
-        path = d / "models_info.json"
-        atomic_write_text(path, _dump_id_map(info_out))
-        return path
-
-    def write_image(
-        self,
-        split: str,
-        scene_id: int,
-        im_id: int,
-        rgb: npt.NDArray[np.uint8],
-        depth: npt.NDArray[np.floating] | None = None,
-        masks: Sequence[np.ndarray] | np.ndarray | None = None,
-        masks_visib: Sequence[np.ndarray] | np.ndarray | None = None,
-        rgb_ext: str = "png",
-        depth_scale: float = 1.0,
-        jpg_quality: int = 95,
-    ) -> None:
-        """Writes one image's files: ``rgb/{im:06d}.{rgb_ext}`` from ``rgb`` (H, W, 3) uint8 RGB
-        (or (H, W) gray), ``depth/{im:06d}.png`` (uint16 = round(depth mm / depth_scale); depth
-        (H, W) float mm, values must fit in 16 bit), and ``mask/``/``mask_visib/``
-        ``{im:06d}_{gt:06d}.png`` (0/255) from sequences of (H, W) bool masks indexed by gt."""
-        import cv2
-
-        rgb = np.asarray(rgb)
-        if rgb.dtype != np.uint8 or not (rgb.ndim == 2 or (rgb.ndim == 3 and rgb.shape[2] == 3)):
-            raise InvalidInputError(f"rgb: expected (H, W, 3) uint8, got {rgb.shape} {rgb.dtype}")
-        ext = rgb_ext.lower().lstrip(".")
-        if ext not in ("png", "jpg"):
-            raise InvalidInputError(f"rgb_ext: expected 'png' or 'jpg', got {rgb_ext!r}")
-        scene = self.scene_dir(split, scene_id)
-        h, w = rgb.shape[:2]
-        img = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR) if rgb.ndim == 3 else rgb
-        params = [cv2.IMWRITE_JPEG_QUALITY, int(jpg_quality)] if ext == "jpg" else []
-        _write_image(scene / "rgb" / f"{im_id:06d}.{ext}", img, params)
-        if depth is not None:
-            dep = np.asarray(depth, dtype=np.float64)
-            if dep.shape != (h, w):
-                raise InvalidInputError(f"depth: expected shape {(h, w)}, got {dep.shape}")
-            q = np.round(np.nan_to_num(dep, nan=0.0, posinf=0.0) / float(depth_scale))
-            if q.min(initial=0) < 0 or q.max(initial=0) > 65535:
-                raise InvalidInputError(
-                    f"depth: values / depth_scale must be in [0, 65535], got [{q.min()}, {q.max()}]"
-                )
-            _write_image(scene / "depth" / f"{im_id:06d}.png", q.astype(np.uint16))
-        for folder, ms in (("mask", masks), ("mask_visib", masks_visib)):
-            if ms is None:
-                continue
-            for gi, m in enumerate(ms):
-                m = np.asarray(m)
-                if m.shape != (h, w):
-                    raise InvalidInputError(f"{folder}[{gi}]: expected shape {(h, w)}, got {m.shape}")
-                _write_image(scene / folder / f"{im_id:06d}_{gi:06d}.png", (m > 0).astype(np.uint8) * 255)
-
-    def write_scene_json(
-        self,
-        split: str,
-        scene_id: int,
-        scene_camera: Mapping[int, Mapping[str, Any]],
-        scene_gt: Mapping[int, Sequence[Mapping[str, Any]]] | None = None,
-        scene_gt_info: Mapping[int, Sequence[Mapping[str, Any]]] | None = None,
-    ) -> None:
-        """Writes ``scene_camera.json``, ``scene_gt.json`` and ``scene_gt_info.json`` of a scene.
-
-        - ``scene_camera[im_id]``: ``K`` (or ``cam_K``) (3, 3) px, ``depth_scale``, optional
-          ``cam_R_w2c`` (3, 3), ``cam_t_w2c`` (3,) mm.
-        - ``scene_gt[im_id]``: list of ``{obj_id, R (3, 3), t (3,) mm}`` (or ``cam_R_m2c``,
-          ``cam_t_m2c``), in gt_idx order.
-        - ``scene_gt_info[im_id]``: list (same order) of ``{bbox_obj, bbox_visib (x, y, w, h) px,
-          px_count_all, px_count_valid, px_count_visib, visib_fract}``.
-        R is stored row-major, keys as strings."""
-        scene = self.scene_dir(split, scene_id)
-        cams: dict[int, dict[str, Any]] = {}
-        for im, c in scene_camera.items():
-            what = f"scene_camera[{im}]"
-            entry: dict[str, Any] = {"cam_K": _flat(_pick(c, ("K", "cam_K"), what), 9, f"{what}.K")}
-            entry["depth_scale"] = float(c.get("depth_scale", 1.0))
-            if "cam_R_w2c" in c:
-                entry["cam_R_w2c"] = _flat(c["cam_R_w2c"], 9, f"{what}.cam_R_w2c")
-            if "cam_t_w2c" in c:
-                entry["cam_t_w2c"] = _flat(c["cam_t_w2c"], 3, f"{what}.cam_t_w2c")
-            cams[int(im)] = entry
-        atomic_write_text(scene / "scene_camera.json", _dump_id_map(cams))
-        if scene_gt is not None:
-            gts: dict[int, list[dict[str, Any]]] = {}
-            for im, recs in scene_gt.items():
-                lst = []
-                for j, r in enumerate(recs):
-                    what = f"scene_gt[{im}][{j}]"
-                    lst.append(
-                        {
-                            "cam_R_m2c": _flat(_pick(r, ("R", "cam_R_m2c"), what), 9, f"{what}.R"),
-                            "cam_t_m2c": _flat(_pick(r, ("t", "cam_t_m2c"), what), 3, f"{what}.t"),
-                            "obj_id": int(r["obj_id"]),
-                        }
-                    )
-                gts[int(im)] = lst
-            atomic_write_text(scene / "scene_gt.json", _dump_id_map(gts))
-        if scene_gt_info is not None:
-            infos: dict[int, list[dict[str, Any]]] = {}
-            for im, recs in scene_gt_info.items():
-                if scene_gt is not None and len(recs) != len(scene_gt.get(im, [])):
-                    raise InvalidInputError(
-                        f"scene_gt_info[{im}]: {len(recs)} records, scene_gt has {len(scene_gt.get(im, []))}"
-                    )
-                lst = []
-                for j, r in enumerate(recs):
-                    what = f"scene_gt_info[{im}][{j}]"
-                    try:
-                        lst.append(
-                            {
-                                "bbox_obj": [
-                                    int(round(x)) for x in _flat(r["bbox_obj"], 4, f"{what}.bbox_obj")
-                                ],
-                                "bbox_visib": [
-                                    int(round(x)) for x in _flat(r["bbox_visib"], 4, f"{what}.bbox_visib")
-                                ],
-                                "px_count_all": int(r["px_count_all"]),
-                                "px_count_valid": int(r["px_count_valid"]),
-                                "px_count_visib": int(r["px_count_visib"]),
-                                "visib_fract": float(r["visib_fract"]),
-                            }
-                        )
-                    except KeyError as exc:
-                        raise InvalidInputError(f"{what}: missing field {exc}") from None
-                infos[int(im)] = lst
-            atomic_write_text(scene / "scene_gt_info.json", _dump_id_map(infos))
-
-    def write_targets(
-        self, targets: Iterable[Mapping[str, Any]], name: str = "test_targets_bop19.json"
-    ) -> Path:
-        """Writes the evaluation targets ``[{scene_id, im_id, obj_id, inst_count}, ...]``."""
-        out = []
-        for i, t in enumerate(targets):
-            try:
-                out.append({k: int(t[k]) for k in ("im_id", "inst_count", "obj_id", "scene_id")})
-            except KeyError as exc:
-                raise InvalidInputError(f"targets[{i}]: missing field {exc}") from None
-        path = self.root / name
-        atomic_write_text(path, "[\n" + ",\n".join("  " + json.dumps(t) for t in out) + "\n]\n")
-        return path
