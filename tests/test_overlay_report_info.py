@@ -13,7 +13,7 @@ from scipy.spatial.transform import Rotation
 from sempose.cli import main
 from sempose.data.results import Results
 from sempose.evaluation import evaluate
-from sempose.evaluation.evaluator import symmetric_rotation_error
+from sempose.evaluation.scoring import symmetric_rotation_error
 from sempose.overlay import (
     CORRECT_COLOR,
     WRONG_COLOR,

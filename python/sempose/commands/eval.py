@@ -5,14 +5,10 @@ Example::
     sempose eval --dataset-root data/ycbv --split test --results sempose_ycbv-test.csv \\
         --protocol ycbv-posecnn --targets data/ycbv/test_targets_keyframe.json --out eval_ycbv
 
-``--protocol`` presets (:data:`sempose.evaluation.PRESETS`): ``bop19`` (BOP challenge: targets
-file, visib >= 0.1, AR_MSSD / AR_MSPD and AR_VSD where depth is present), ``ycbv-posecnn``
-(PoseCNN keyframes, symmetric set {13,16,19,20,21}, ADD(-S) 0.1 d and both AUCs, every GT),
-``lmo`` (ADD(-S) 0.1 d per object); ``bop`` / ``posecnn`` choose only the symmetric set.
-
 Prints a per-object table and writes ``metrics.json`` plus accuracy–threshold curves (PNG) to
 ``--out`` (default: ``<results stem>_eval`` beside the results file). Key documentation of
 ``metrics.json``: :mod:`sempose.evaluation`.
+
 """
 
 from __future__ import annotations
@@ -24,7 +20,18 @@ from pathlib import Path
 
 from sempose.commands._args import output_path, positive_float, positive_int, split_name, unit_float
 from sempose.errors import InvalidInputError
-from sempose.evaluation.evaluator import PROTOCOLS
+from sempose.evaluation.protocols import (
+    DEFAULT_PROTOCOL,
+    PROTOCOL_ALIASES,
+    PROTOCOLS,
+    help_text,
+    resolve_protocol,
+    visib_gt_min_help,
+)
+from sempose.metrics import EVAL_ROTATION_TOL
+
+# The epilog of `sempose eval --help` lists the protocols and datasets from their tables.
+__doc__ = (__doc__ or "") + help_text() + "\n"
 
 
 def _ids(text: str) -> list[int]:
@@ -47,11 +54,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--protocol",
-        choices=PROTOCOLS,
-        default="bop",
-        help="bop19 | ycbv-posecnn | lmo: the published protocols (README 'Evaluating on YCB-V / "
-        "LM-O'); bop / posecnn: only the symmetric-object set for ADD(-S) (models_info symmetries / "
-        "YCB-V {13,16,19,20,21}). Default: bop",
+        type=resolve_protocol,
+        choices=list(PROTOCOLS),
+        default=DEFAULT_PROTOCOL,
+        help="a published table ("
+        + ", ".join(n for n, p in PROTOCOLS.items() if p.is_preset)
+        + ") or only the symmetric-object set of ADD(-S); see the list below ("
+        + ", ".join(PROTOCOL_ALIASES)
+        + ": older names)",
     )
     parser.add_argument(
         "--symmetric-ids",
@@ -70,14 +80,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--visib-gt-min",
         type=unit_float,
         default=None,
-        help="min visib_fract of a target (default: the protocol's, 0.1; ycbv-posecnn 0)",
+        help=f"min visib_fract of a target (default: the protocol's, {visib_gt_min_help()})",
     )
     parser.add_argument(
         "--rot-tol",
         type=positive_float,
         default=None,
         help="rotations (results and GT) orthonormal to this are scored as given, further ones are "
-        "errors (default: 0.1; real BOP files are orthonormal only to ~1e-2)",
+        f"errors (default: {EVAL_ROTATION_TOL:g}; real BOP files are orthonormal only to ~1e-2)",
     )
     parser.add_argument(
         "--vsd",
@@ -97,12 +107,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sempose.data.results import READ_ROTATION_TOL, parse_results_filename, read_results
+    from sempose.data.results import parse_results_filename, read_results
     from sempose.evaluation import EvalConfig, Evaluator, format_table, write_report
 
     if args.chunk_size < 1:
         raise InvalidInputError(f"--chunk-size: must be >= 1, got {args.chunk_size}")
-    tol = READ_ROTATION_TOL if args.rot_tol is None else args.rot_tol
+    tol = EVAL_ROTATION_TOL if args.rot_tol is None else args.rot_tol
     if not 0.0 <= tol <= 0.5:
         raise InvalidInputError(f"--rot-tol: must be in [0, 0.5], got {tol}")
     if args.visib_gt_min is not None and not 0.0 <= args.visib_gt_min <= 1.0:

@@ -1,8 +1,9 @@
-"""Pose evaluation on BOP splits (``sempose eval``; DESIGN §5), usable from Python::
+"""Pose evaluation on BOP splits (``sempose eval``; docs/design.md, "Metrics and protocols"),
+usable from Python::
 
     from sempose.evaluation import Evaluator, evaluate, format_table, write_report
 
-    res = evaluate("datasets/ycbv", "sempose_ycbv-test.csv", protocol="posecnn")
+    res = evaluate("datasets/ycbv", "sempose_ycbv-test.csv", protocol="ycbv-posecnn")
     print(format_table(res)); write_report(res, "eval_out")
 
     ev = Evaluator(dataset_root, "test")          # prepare GT/models once (training validation)
@@ -17,9 +18,12 @@ error among those strictly below the threshold. Recall = matches / targets. **Ro
 GT and estimates are scored as given, as bop_toolkit does (real BOP files are orthonormal only
 to about 1e-2); one further than ``rot_tol`` (default 0.1) from SO(3), or with det <= 0, is an
 error naming the file and line / scene_gt.json entry. Errors come from :mod:`sempose.metrics`.
-**Protocols** (``protocol=`` / ``sempose eval --protocol``): ``bop19``, ``ycbv-posecnn``,
-``lmo`` presets (:data:`PRESETS`; headline numbers in ``metrics.json["protocol_summary"]``),
-``bop`` / ``posecnn`` = only the symmetric-object set. :func:`read_image_list` /
+**Protocols** (``protocol=`` / ``sempose eval --protocol``; one row each in
+:data:`~sempose.evaluation.protocols.PROTOCOLS`, beside the table of what is known per dataset,
+:data:`~sempose.evaluation.protocols.DATASETS`): ``bop19``, ``ycbv-posecnn``, ``lmo`` reproduce
+published tables (headline numbers in ``metrics.json["protocol_summary"]``);
+``bop-symmetries`` / ``posecnn-symmetries`` (older names ``bop`` / ``posecnn``) only choose the
+symmetric-object set. :func:`read_image_list` /
 :func:`targets_from_images` build targets from PoseCNN's ``keyframe.txt`` (``sempose targets``).
 
 ``metrics.json`` (:func:`write_report`; recall and AUC values in percent; ``null`` = undefined):
@@ -52,25 +56,24 @@ error naming the file and line / scene_gt.json entry. Errors come from :mod:`sem
   with the per-threshold ``mssd_recalls`` / ``mspd_recalls``.
 """
 
-from sempose.evaluation.evaluator import (
-    EVAL_ROTATION_TOL,
+from sempose.evaluation.aggregation import EvalResult
+from sempose.evaluation.evaluator import Evaluator, evaluate
+from sempose.evaluation.matching import PairTable, count_at, effective_errors, greedy_match, match_at
+from sempose.evaluation.protocols import (
+    DATASETS,
     POSECNN_YCBV_SYMMETRIC,
-    PRESETS,
+    PROTOCOL_ALIASES,
     PROTOCOLS,
     EvalConfig,
-    EvalResult,
-    Evaluator,
-    evaluate,
 )
-from sempose.evaluation.matching import PairTable, count_at, effective_errors, greedy_match, match_at
 from sempose.evaluation.report import format_table, plot_curves, write_report
 from sempose.evaluation.targets import read_image_list, targets_from_images
 
 __all__ = [
-    "EVAL_ROTATION_TOL",
+    "DATASETS",
     "POSECNN_YCBV_SYMMETRIC",
-    "PRESETS",
     "PROTOCOLS",
+    "PROTOCOL_ALIASES",
     "EvalConfig",
     "EvalResult",
     "Evaluator",

@@ -21,6 +21,7 @@ from sempose.metrics import EVAL_ROTATION_TOL
 __all__ = [
     "BOP19_FRACTIONS",
     "DATASETS",
+    "DEFAULT_PROTOCOL",
     "POSECNN_YCBV_SYMMETRIC",
     "PROTOCOLS",
     "PROTOCOL_ALIASES",
@@ -28,6 +29,7 @@ __all__ = [
     "EvalConfig",
     "Protocol",
     "help_text",
+    "visib_gt_min_help",
     "protocol_summary",
     "resolve_protocol",
 ]
@@ -93,6 +95,17 @@ POSECNN_YCBV_SYMMETRIC: tuple[int, ...] = DATASETS["ycbv"].posecnn_symmetric_ids
 
 def _ids(ids: Collection[int], sep: str = ", ") -> str:
     return sep.join(str(i) for i in ids)
+
+
+def _id_ranges(ids: Collection[int]) -> str:
+    """``1, 5, 6, 8-12``: runs of three or more consecutive ids as ``a-b``."""
+    runs: list[list[int]] = []
+    for i in sorted(ids):
+        if runs and i == runs[-1][-1] + 1:
+            runs[-1].append(i)
+        else:
+            runs.append([i])
+    return ", ".join(f"{r[0]}-{r[-1]}" if len(r) > 2 else _ids(r) for r in runs)
 
 
 # ---- protocols -----------------------------------------------------------------------------------
@@ -254,29 +267,40 @@ def protocol_summary(protocol: str, metrics: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def help_text() -> str:
+def help_text(width: int = 100) -> str:
     """The protocol and dataset tables as plain text for ``sempose eval --help``."""
-    width = max(map(len, PROTOCOLS)) + 2
+    import textwrap
+
+    def item(name: str, text: str, indent: int) -> list[str]:
+        return textwrap.wrap(
+            text, width, initial_indent=f"  {name:<{indent - 2}}", subsequent_indent=" " * indent
+        )
+
+    indent = max(map(len, PROTOCOLS)) + 4
     lines = ["Protocols (--protocol):"]
     for p in PROTOCOLS.values():
-        default = " [default]" if p.name == DEFAULT_PROTOCOL else ""
-        lines.append(f"  {p.name:<{width}}{p.help}{default}")
-    lines.append(
-        "  "
-        + ", ".join(f"{old} = {new}" for old, new in PROTOCOL_ALIASES.items())
-        + ": the older names, still accepted"
-    )
+        lines += item(p.name, p.help + (" [default]" if p.name == DEFAULT_PROTOCOL else ""), indent)
+    aliases = ", ".join(f"{old} = {new}" for old, new in PROTOCOL_ALIASES.items())
+    lines += item("", f"{aliases}: the older names, still accepted", indent)
     lines += ["", "BOP datasets known to the protocols and configs/:"]
+    indent = max(map(len, DATASETS)) + 4
     for d in DATASETS.values():
-        parts = [
-            f"objects {_ids(d.obj_ids)}",
-            f"symmetric in models_info {_ids(d.symmetric_ids)}",
-        ]
+        parts = [f"{d.title}: objects {_id_ranges(d.obj_ids)}"]
+        parts.append(f"symmetric in models_info {_ids(d.symmetric_ids)}")
         if d.posecnn_symmetric_ids:
             parts.append(f"PoseCNN symmetric set {_ids(d.posecnn_symmetric_ids)}")
         parts += [f"images {d.image_size[0]}x{d.image_size[1]} px", f"targets {d.targets_file}"]
-        lines.append(f"  {d.name} ({d.title}): " + "; ".join(parts))
+        lines += item(d.name, "; ".join(parts), indent)
     return "\n".join(lines)
+
+
+def visib_gt_min_help() -> str:
+    """The ``visib_gt_min`` of the protocols that set one other than the default, as text."""
+    default = EvalConfig.visib_gt_min
+    other = [
+        f"{p.name} {p.visib_gt_min:g}" for p in PROTOCOLS.values() if p.visib_gt_min not in (None, default)
+    ]
+    return f"{default:g}" + (f"; {', '.join(other)}" if other else "")
 
 
 # ---- settings ------------------------------------------------------------------------------------
