@@ -1,4 +1,4 @@
-# SEMPose paper recipe on LM-O (paper Sec. 4.1, DESIGN §7), as a GPU user would run it:
+# SEMPose paper recipe on LM-O (paper Sec. 4.1), as a GPU user would run it:
 #   AdamW (lr 4e-4, betas 0.9/0.999, wd 5e-4, eps 1e-8), OneCycle peaking at 4e-4 with linear
 #   warm-up over the first 0.5 % of the steps then linear decay, grad clipping at L2 norm 35,
 #   batch 16, 150 epochs, ResNet-50 + TS-FPN, 640x480 input.

@@ -107,14 +107,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sempose.data.results import parse_results_filename, read_results
+    from sempose.data.results import check_rot_tol, parse_results_filename, read_results
     from sempose.evaluation import EvalConfig, Evaluator, format_table, write_report
 
     if args.chunk_size < 1:
         raise InvalidInputError(f"--chunk-size: must be >= 1, got {args.chunk_size}")
-    tol = EVAL_ROTATION_TOL if args.rot_tol is None else args.rot_tol
-    if not 0.0 <= tol <= 0.5:
-        raise InvalidInputError(f"--rot-tol: must be in [0, 0.5], got {tol}")
+    tol = check_rot_tol(EVAL_ROTATION_TOL if args.rot_tol is None else args.rot_tol, "--rot-tol")
     if args.visib_gt_min is not None and not 0.0 <= args.visib_gt_min <= 1.0:
         raise InvalidInputError(f"--visib-gt-min: must be in [0, 1], got {args.visib_gt_min}")
     config = EvalConfig.preset(

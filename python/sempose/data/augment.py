@@ -1,4 +1,4 @@
-"""Training augmentations (DESIGN §7): colour, background replacement, scale/shift. No flips.
+"""Training augmentations: colour, background replacement, scale/shift. No flips.
 
 Choices (documented once here; all parameters live in :class:`sempose.train.config.AugmentConfig`):
 

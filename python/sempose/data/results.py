@@ -39,6 +39,7 @@ __all__ = [
     "HEADER",
     "TIME_TOL",
     "Results",
+    "check_rot_tol",
     "first_non_rotation",
     "parse_results_filename",
     "read_results",
@@ -53,6 +54,9 @@ FIELDS = tuple(HEADER.split(","))
 # (0.1), because real BOP result files and ground truth are orthonormal only to about 1e-2
 # (bop_toolkit's LM-O test file: 1,067 of 1,445 rows beyond 1e-4, up to 1.4e-2) and bop_toolkit
 # scores them as given; a defect above 0.1, or det R <= 0, is clearly not a rotation.
+MAX_ROT_TOL = 0.5
+"""Largest accepted rotation tolerance: beyond it the check would pass matrices that are plainly
+not rotations (up to 0.5, ``|det R − 1| <= tol`` keeps ``det R >= 0.5``)."""
 _INT64_MAX = 2**63 - 1
 TIME_TOL = 1e-3
 """Largest difference (s) between the times given on the rows of one image (bop_toolkit's)."""
@@ -152,6 +156,14 @@ def parse_results_filename(path: str | os.PathLike[str]) -> tuple[str, str, str]
     return (method, dataset, split) if dataset and split else None
 
 
+def check_rot_tol(tol: Any, what: str = "rot_tol") -> float:
+    """``tol`` as a float when it is a rotation tolerance (a number in ``[0, MAX_ROT_TOL]``), else
+    :class:`sempose.InvalidInputError` naming ``what`` (the argument or option)."""
+    if not (isinstance(tol, int | float) and np.isfinite(tol) and 0 <= tol <= MAX_ROT_TOL):
+        raise InvalidInputError(f"{what}: must be a number in [0, {MAX_ROT_TOL:g}], got {tol!r}")
+    return float(tol)
+
+
 def first_non_rotation(R: _F64, tol: float) -> tuple[int, str] | None:
     """The first of ``R`` (N, 3, 3) that is not a rotation, with the reason; ``None`` if all are.
 
@@ -197,8 +209,7 @@ def read_results(
     Raises :class:`sempose.DatasetError` ``"<file>:<line>: <reason>"`` on the first bad row.
     """
     path = Path(path)
-    if not (isinstance(rot_tol, int | float) and np.isfinite(rot_tol) and 0 <= rot_tol <= 0.5):
-        raise InvalidInputError(f"rot_tol: must be a number in [0, 0.5], got {rot_tol!r}")
+    check_rot_tol(rot_tol)
     if split is not None:
         if image_ids is None:
             image_ids = split.image_ids

@@ -1,5 +1,5 @@
 """Matching of pose estimates to ground-truth instances exactly as bop_toolkit's
-``pose_matching.match_poses`` (DESIGN §5).
+``pose_matching.match_poses`` (docs/design.md, "Metrics and protocols").
 
 Within one *group* (an image and an object id) the caller keeps the top ``inst_count``
 estimates by score (ties: file order, as Python's stable ``sorted(..., reverse=True)``).

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from sempose.data.results import check_rot_tol
 from sempose.errors import InvalidInputError
 from sempose.metrics import EVAL_ROTATION_TOL
 
@@ -360,9 +361,7 @@ class EvalConfig:
             )
         if self.chunk_size < 1:
             raise InvalidInputError(f"chunk_size: must be >= 1, got {self.chunk_size}")
-        tol = self.rot_tol
-        if not (isinstance(tol, int | float) and np.isfinite(tol) and 0 <= tol <= 0.5):
-            raise InvalidInputError(f"rot_tol: must be a number in [0, 0.5], got {tol!r}")
+        check_rot_tol(self.rot_tol)
 
     @classmethod
     def preset(cls, protocol: str, **overrides: Any) -> EvalConfig:
