@@ -74,7 +74,7 @@ def color_augment(image: U8, rng: np.random.Generator, cfg: ColorParams | None =
     img = np.clip(img, 0, 255)
     if p.blur_prob > 0 and rng.random() < p.blur_prob:
         sigma = rng.uniform(0.3, max(p.blur_sigma, 0.3))
-        img = cv2.GaussianBlur(img, (0, 0), sigmaX=sigma)
+        img = np.asarray(cv2.GaussianBlur(img, (0, 0), sigmaX=sigma), dtype=np.float32)
     if p.noise_prob > 0 and rng.random() < p.noise_prob:
         std = rng.uniform(0, p.noise_std)
         img = img + rng.normal(0.0, std, size=img.shape).astype(np.float32)
@@ -195,14 +195,16 @@ def scale_shift(
     M = np.array(
         [[scale, 0.0, 0.5 * scale - 0.5 + dx], [0.0, scale, 0.5 * scale - 0.5 + dy]], dtype=np.float64
     )
-    out = cv2.warpAffine(image, M, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+    out: U8 = np.asarray(
+        cv2.warpAffine(image, M, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT), np.uint8
+    )
     K2 = crop_intrinsics(scale_intrinsics(K, scale), -dx, -dy)
     b = np.asarray(boxes, dtype=np.float64).reshape(-1, 4) * scale
     b[:, [0, 2]] += dx
     b[:, [1, 3]] += dy
     b[:, [0, 2]] = np.clip(b[:, [0, 2]], 0, w)
     b[:, [1, 3]] = np.clip(b[:, [1, 3]], 0, h)
-    new_masks = None
+    new_masks: list[np.ndarray] | None = None
     if masks is not None:
         new_masks = [
             cv2.warpAffine(_layer(m), M, (w, h), flags=_interp(m), borderMode=cv2.BORDER_CONSTANT)

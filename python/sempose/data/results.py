@@ -350,7 +350,7 @@ def write_results(path: str | os.PathLike[str], results: Results, rot_tol: float
     n = len(results)
     for name, arr in (("score", results.score), ("R", results.R), ("t", results.t), ("time", results.time)):
         nonfinite = np.asarray(~np.isfinite(arr)).reshape(len(arr), -1) if n else np.zeros((0, 1), bool)
-        bad = _first_bad(nonfinite.any(axis=1))
+        bad = _first_bad(np.asarray(nonfinite.any(axis=1)))
         if bad is not None:
             raise InvalidInputError(f"results row {bad}: {name} is not finite")
     bad_r = first_non_rotation(results.R, rot_tol)

@@ -240,7 +240,7 @@ def vsd_scores(
     img_of_pair = [gt.group_keys[g][:2] for g in pairs.group.tolist()]
     order = sorted(range(m), key=lambda i: img_of_pair[i])
     current = None
-    depth = None
+    depth = np.zeros((0, 0), np.float32)
     for i in order:
         key = img_of_pair[i]
         if key != current:

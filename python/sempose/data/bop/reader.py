@@ -441,7 +441,8 @@ class BopDataset:
         self.models_dir = self.root / models_dir
         self._models_info: dict[int, dict[str, Any]] | None = None
         self._camera: dict[str, Any] | None = None
-        self._image_size: tuple[int, int] | None | bool = False  # False: not read yet
+        self._image_size: tuple[int, int] | None = None
+        self._image_size_read = False
         self._meshes: dict[int, Any] = {}
         self._points: dict[int, npt.NDArray[np.float64]] = {}
         self._splits: dict[str, BopSplit] = {}
@@ -539,7 +540,7 @@ class BopDataset:
         """``(width, height)`` px that every image must have: the size of the camera files of the
         root when they all agree; ``None`` (no check) when there is none, they differ (several
         sensors) or one cannot be read."""
-        if self._image_size is False:
+        if not self._image_size_read:
             sizes = set()
             try:
                 for p in self.camera_paths():
@@ -548,6 +549,7 @@ class BopDataset:
             except DatasetError:
                 sizes = set()
             self._image_size = sizes.pop() if len(sizes) == 1 else None
+            self._image_size_read = True
         return self._image_size
 
     @property
