@@ -23,7 +23,12 @@ from sempose.data.results import Results, first_non_rotation, read_results
 from sempose.errors import DatasetError, InvalidInputError
 from sempose.evaluation.aggregation import EvalResult, aggregate
 from sempose.evaluation.matching import greedy_match
-from sempose.evaluation.protocols import DEFAULT_PROTOCOL, POSECNN_YCBV_SYMMETRIC, EvalConfig
+from sempose.evaluation.protocols import (
+    DEFAULT_PROTOCOL,
+    MSPD_REFERENCE_WIDTH,
+    POSECNN_YCBV_SYMMETRIC,
+    EvalConfig,
+)
 from sempose.evaluation.scoring import (
     POSE_ERRORS,
     TargetGt,
@@ -81,14 +86,14 @@ class Evaluator:
             try:
                 width = int(self.dataset.camera["width"])
             except DatasetError:
-                width = 640
-                self.width_source = "default 640 (no camera.json)"
+                width = MSPD_REFERENCE_WIDTH
+                self.width_source = f"default {MSPD_REFERENCE_WIDTH} (no camera.json)"
             else:
                 self.width_source = "camera.json"
         else:
             self.width_source = "config"
         self.image_width = int(width)
-        self.mspd_scale = self.image_width / 640.0
+        self.mspd_scale = self.image_width / float(MSPD_REFERENCE_WIDTH)
         self.prepare_s = time.perf_counter() - t0
 
     # -- setup ---------------------------------------------------------------------------------
@@ -127,7 +132,8 @@ class Evaluator:
         self._raw_targets = raw
 
     def _prepare_gt(self) -> None:
-        """Groups (image, obj) with inst_count, the valid GT instances of every group, and K."""
+        """``self.gt`` (:class:`TargetGt`): the target groups (image, object) with inst_count,
+        the valid GT instances of every group, and the cameras; checks every GT rotation and K."""
         sp, vmin = self.split, self.config.visib_gt_min
         where = self.targets_source
         if self._raw_targets is not None:
@@ -327,9 +333,20 @@ class Evaluator:
             )
             timing["vsd"] = time.perf_counter() - t0
         return aggregate(
-            gt, results, selection, pairs, errs, matched, c, self.models_info, self.symmetric_ids,
-            self.mspd_scale, self._header(results), timing, vsd,
-        )  # fmt: skip
+            gt,
+            results,
+            selection,
+            pairs,
+            errs,
+            matched,
+            config=c,
+            models_info=self.models_info,
+            symmetric_ids=self.symmetric_ids,
+            mspd_scale=self.mspd_scale,
+            header=self._header(results),
+            timing=timing,
+            vsd=vsd,
+        )
 
     def _header(self, results: Results) -> dict[str, Any]:
         """The entries of ``metrics.json`` that describe what was evaluated, and how."""

@@ -23,6 +23,7 @@ __all__ = [
     "BOP19_FRACTIONS",
     "DATASETS",
     "DEFAULT_PROTOCOL",
+    "MSPD_REFERENCE_WIDTH",
     "POSECNN_YCBV_SYMMETRIC",
     "PROTOCOLS",
     "PROTOCOL_ALIASES",
@@ -35,6 +36,8 @@ __all__ = [
     "resolve_protocol",
 ]
 
+MSPD_REFERENCE_WIDTH = 640
+"""Image width (px) at which BOP states the MSPD thresholds; other widths scale them."""
 BOP19_FRACTIONS: tuple[float, ...] = tuple(float(x) for x in np.arange(0.05, 0.51, 0.05))
 """0.05, 0.10, ..., 0.50 exactly as bop_toolkit builds them (``np.arange(0.05, 0.51, 0.05)``):
 MSSD thresholds (× diameter), VSD τ (× diameter) and VSD correctness thresholds."""

@@ -19,7 +19,9 @@ integers (converted to ``int`` by the reader). Every missing or malformed file r
 :class:`sempose.DatasetError` naming the file.
 """
 
-from sempose.data.bop.files import atomic_write_bytes, atomic_write_text, load_json
+# atomic_write_*: the writer's no-fsync atomic writes, still imported by modules outside data/;
+# new code calls sempose.atomic directly.
+from sempose.data.bop.files import atomic_write_bytes, atomic_write_text
 from sempose.data.bop.models_info import compute_model_info
 from sempose.data.bop.reader import BopDataset, BopSplit, GtRecord
 from sempose.data.bop.writer import BopWriter
@@ -32,5 +34,4 @@ __all__ = [
     "atomic_write_bytes",
     "atomic_write_text",
     "compute_model_info",
-    "load_json",
 ]
