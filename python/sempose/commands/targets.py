@@ -16,6 +16,11 @@ import argparse
 import json
 from pathlib import Path
 
+from sempose.evaluation.protocols import PROTOCOLS
+
+# PoseCNN counts every GT instance of a keyframe (the ycbv-posecnn row of the protocol table).
+_POSECNN_VISIB = float(PROTOCOLS["ycbv-posecnn"].visib_gt_min or 0.0)
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dataset-root", required=True, type=Path, help="BOP dataset folder")
@@ -30,8 +35,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--visib-gt-min",
         type=float,
-        default=0.0,
-        help="count only GT instances with visib_fract >= this (default: 0, every instance)",
+        default=_POSECNN_VISIB,
+        help="count only GT instances with visib_fract >= this "
+        f"(default: {_POSECNN_VISIB:g}, PoseCNN's rule)",
     )
 
 

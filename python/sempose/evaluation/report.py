@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from sempose import atomic
-from sempose.evaluation.evaluator import EvalResult
+from sempose.evaluation.aggregation import EvalResult
 
 __all__ = ["format_table", "write_report", "plot_curves"]
 
