@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from sempose import atomic
+from sempose import atomic, metrics
 from sempose.errors import DatasetError, InvalidInputError
 from sempose.metrics import EVAL_ROTATION_TOL, ROTATION_TOL
 
@@ -54,7 +54,9 @@ FIELDS = tuple(HEADER.split(","))
 # (0.1), because real BOP result files and ground truth are orthonormal only to about 1e-2
 # (bop_toolkit's LM-O test file: 1,067 of 1,445 rows beyond 1e-4, up to 1.4e-2) and bop_toolkit
 # scores them as given; a defect above 0.1, or det R <= 0, is clearly not a rotation.
-MAX_ROT_TOL = 0.5
+# Local fallback: the Rust core enforces the same limit (metrics/pose_errors.rs) but does not
+# export it yet; taken from sempose.metrics once it does.
+MAX_ROT_TOL: float = getattr(metrics, "MAX_ROT_TOL", 0.5)
 """Largest accepted rotation tolerance: beyond it the check would pass matrices that are plainly
 not rotations (up to 0.5, ``|det R − 1| <= tol`` keeps ``det R >= 0.5``)."""
 _INT64_MAX = 2**63 - 1
