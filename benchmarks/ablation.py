@@ -24,7 +24,7 @@ Stages (every one is reused on a rerun when its settings are unchanged):
    against A0 and whether it exceeds the seed spread), ``<out>/ablation_curves.png``; copied into
    ``--docs`` when given, after every finished run.
 
-Why CPU time and not wall time (the issue asks for equal wall-clock): the 2-core machine is shared
+Why CPU time and not the usual equal wall-clock time: the 2-core machine is shared
 with other jobs whose load changes by the minute, so equal wall time would give the rows unequal
 compute (a row trained while the machine is busy would get half the steps of one trained while it
 is quiet). The CPU time of the training process measures the compute a row received no matter how
@@ -33,7 +33,7 @@ of B0 or the simple heads of D0, gets more steps in the same budget), and on an 
 one thread per training the two are the same.
 
 ``--extra-seeds N`` adds seeds (up to N per row) for the rows whose change against A0 is within
-the seed spread of the first seeds (the issue: "3 where the difference to A0 is within the spread").
+the seed spread of the first seeds: a third seed tells a small effect from noise where two cannot.
 """
 
 from __future__ import annotations
@@ -73,8 +73,8 @@ CONTROLS: dict[str, tuple[str, dict[str, Any]]] = {
 #: Every runnable row, the paper's first (the order of tables and plots).
 ALL_ROWS: list[str] = [*ROWS, *CONTROLS]
 
-#: The order in which rows get their extra seeds: first the rows that issue 17 names for the
-#: comparison with A0 (the paper's largest effects), then the rest.
+#: The order in which rows get their extra seeds: first the rows with the paper's largest effects
+#: against A0, then the rest.
 EXTRA_SEED_ORDER = ("D0", "C1", "E0", "B0", "C0", "C2", "A0")
 
 #: The paper's numbers on YCB-V: AUC ADD-S, AUC ADD(-S), mean t error (cm), mean R error (deg).
@@ -271,9 +271,10 @@ def run_spec(
         for key, val in CONTROLS[row][1].items():
             cfg["model_overrides"][key] = {**cfg["model_overrides"].get(key, {}), **val}
     cfg["schedule"]["seed"] = int(seed)
-    # learning curves on the last training scene, held out of training (never on the test split,
-    # DESIGN.md §7); data too small for two scenes (the smoke test) draws them from the test split
-    # (curves only: the final weights are evaluated, nothing is selected)
+    # learning curves on the last training scene, held out of training (never on the test split:
+    # docs/design.md, Network, training recipe); data too small for two scenes (the smoke test)
+    # draws them from the test split (curves only: the final weights are evaluated, nothing is
+    # selected)
     scenes = sorted(int(d.name) for d in (root / "train_pbr").glob("[0-9]*") if d.is_dir())
     if len(scenes) >= 2:
         cfg["data"]["val"].update(split="train_pbr", scenes=[scenes[-1]])

@@ -1,5 +1,6 @@
 """Benchmark: ``sempose eval`` (the real command, in a subprocess) on 50,000 estimates over 21
-objects of ~2,600 model points (YCB-V-like symmetries), against the 60 s budget of issue 3.
+objects of ~2,600 model points (YCB-V-like symmetries), against a budget of 60 s (an evaluation
+should take about a minute, not the hours of a per-pair loop).
 
 The dataset (21 models, 2,500 images x 21 GT in 25 scenes, targets) and the results CSV are
 generated in a temporary folder first (not timed). Also reported: the command's peak RSS
@@ -7,7 +8,7 @@ generated in a temporary folder first (not timed). Also reported: the command's 
 and the time to open a 100,000-image split (10 s budget: "opens in seconds").
 Last stdout line: the JSON object of the ``benchmarks/run_all.py`` contract.
 
-``--ycbv-scale`` (issue 14 item 6): the YCB-V PoseCNN protocol at its real size instead — the
+``--ycbv-scale``: the YCB-V PoseCNN protocol at its real size instead — the
 whole 20,738-image test split indexed (12 scenes, 4-7 GT per image), 2,949 keyframe images with
 their targets (about 13k), 21 objects with 2,562-10,242 model points (icospheres standing in
 for models_eval), YCB-V-like symmetries, and a results CSV with one estimate per GT of *every*
@@ -247,7 +248,7 @@ def main_ycbv_scale() -> int:
                 "value": round(elapsed, 3),
                 "unit": "s",
                 "baseline": YCBV_BUDGET_S,
-                "baseline_name": "target budget (issue 14)",
+                "baseline_name": "target budget (30 s at YCB-V scale)",
                 "ratio": round(elapsed / YCBV_BUDGET_S, 4),
                 "target": "<= 1.0",
                 "pass": bool(ok and elapsed < YCBV_BUDGET_S),
@@ -313,7 +314,7 @@ def main() -> int:
                 "value": round(elapsed, 3),
                 "unit": "s",
                 "baseline": BUDGET_S,
-                "baseline_name": "target budget (issue 3)",
+                "baseline_name": "target budget (60 s)",
                 "ratio": round(elapsed / BUDGET_S, 4),
                 "target": "<= 1.0",
                 "pass": bool(ok and elapsed < BUDGET_S),
@@ -343,7 +344,7 @@ def main() -> int:
                 "value": round(open_s, 3),
                 "unit": "s",
                 "baseline": OPEN_BUDGET_S,
-                "baseline_name": "'opens in seconds' budget (issue 3)",
+                "baseline_name": "'opens in seconds' budget (10 s)",
                 "ratio": round(open_s / OPEN_BUDGET_S, 4),
                 "target": "<= 1.0",
                 "pass": bool(open_s < OPEN_BUDGET_S),

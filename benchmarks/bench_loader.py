@@ -1,4 +1,4 @@
-"""Loader throughput vs the training step's demand (issue 7).
+"""Loader throughput vs the training step's demand: can one loader worker keep a step fed?
 
 Measures, on the CPU:
 

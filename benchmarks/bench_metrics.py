@@ -1,7 +1,7 @@
 """Pose metrics: SEMPose (Rust core) against the bop_toolkit methods reproduced with numpy/scipy,
 measured in the same run.
 
-1. **ADD-S, batched** (issue 18: target >= 30x at 20,000 points on this 2-core machine, values
+1. **ADD-S, batched** (target >= 30x at 20,000 points on a 2-core machine, values
    exact): ``metrics.ModelSet([pts]).add_s(...)`` over all pose pairs, model preparation
    included, against bop_toolkit's ``adi`` per pair (a scipy cKDTree built on the estimate-posed
    points, queried with the GT-posed points, 1 worker). Two pose distributions:
@@ -10,10 +10,11 @@ measured in the same run.
    ``all gross`` (every estimate a gross error: the worst case). ``cores used``: our CPU
    time over our wall time (2.0: both cores were ours; near 1.0: another job held one, and
    the ratio against the single-threaded baseline is then about half what it would be).
-2. **One call, one pose pair** (issue 16: at least as fast as bop_toolkit's function for every
-   metric at 20,000 points): the module functions ``metrics.add/add_s/mssd/mspd/
-   reprojection_error`` on one pair, against bop_toolkit's ``add``/``adi``/``mssd``/``mspd``/
-   ``proj`` (numpy, as written there). ``cold``: a point array the binding has not seen
+2. **One call, one pose pair** (target: at least as fast as bop_toolkit's function for every
+   metric at 20,000 points, so that a single unprepared call never costs more than the
+   reference): the module functions ``metrics.add/add_s/mssd/mspd/reprojection_error`` on one
+   pair, against bop_toolkit's ``add``/``adi``/``mssd``/``mspd``/``proj`` (numpy, as written
+   there). ``cold``: a point array the binding has not seen
    (everything prepared in the call); ``repeat``: the same array again (the binding keeps the
    prepared models of its last calls).
 
@@ -169,7 +170,7 @@ def batched(args, rng, figures) -> None:
                 "name": f"ADD-S {n} pts x {args.pairs} pairs, {name}", "value": t_ours, "unit": "s",
                 "baseline": t_bop, "baseline_name": "scipy cKDTree per pair (bop_toolkit adi, 1 worker)",
                 "ratio": t_ours / t_bop,
-                "target": "<= 1/30 at 20,000 points (issue 18)" if n == 20000 else "< 1",
+                "target": "<= 1/30 at 20,000 points" if n == 20000 else "< 1",
                 "pass": bool((speedup >= 30 if n == 20000 else speedup > 1) and rel <= 1e-9),
                 "speedup": speedup, "max_rel_diff": rel, "cores_used": cores,
                 "load_average": os.getloadavg()[0],
@@ -211,7 +212,7 @@ def one_call(args, rng, figures) -> None:
         figures.append({
             "name": f"{name}, one call, 1 pair, {n} pts (cold)", "value": 1000 * t_cold, "unit": "ms",
             "baseline": 1000 * t_bop, "baseline_name": "bop_toolkit pose_error (numpy/scipy)",
-            "ratio": t_cold / t_bop, "target": "<= 1 (issue 16)",
+            "ratio": t_cold / t_bop, "target": "<= 1",
             "pass": bool(t_cold <= t_bop and rel <= 1e-6),
             "repeat_ms": 1000 * t_rep, "max_rel_diff": rel,
         })  # fmt: skip

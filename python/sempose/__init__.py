@@ -12,8 +12,9 @@ Subpackages and modules (one concept each):
 - :mod:`sempose.model`: the network, losses and post-processing.
 - :mod:`sempose.train`: training loop (``sempose train``); :mod:`sempose.predict`: inference.
 
-Conventions (DESIGN §2): millimetres at every file boundary, ``x_cam = R @ x_model + t``,
-6D rotation = first two columns of R.
+Conventions (docs/design.md, Conventions): millimetres at every file boundary,
+``x_cam = R @ x_model + t``, 6D rotation = first two columns of R, quaternions ``(w, x, y, z)``.
+The layers and the data flow from BOP files to the metrics are in docs/design.md as well.
 """
 
 from sempose.errors import ConfigError, DatasetError, InvalidInputError

@@ -1,4 +1,4 @@
-"""Positive samples from visible parts (DESIGN §4, paper Sec. 3.4).
+"""Positive samples from visible parts (paper Sec. 3.4; docs/design.md, Visibility and labels).
 
 - :mod:`sempose.labels.visibility`: minimum-barrier (FastMBD) visibility maps of GT boxes, in the
   Rust core (boxes and images in parallel), as compact box crops (:class:`VisibilityMap`).

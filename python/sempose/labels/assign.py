@@ -24,7 +24,7 @@ absent would be as wrong as calling it present.
 
 Zeros in the targets of negatives. Rules (regress ranges, strictly-inside test, smallest box
 first, the ``P(c) > threshold`` rule, never losing a GT, boxes outside the image) are documented
-in ``crates/sempose-geom/src/labels.rs``.
+in ``crates/sempose-geom/src/labels.rs`` and summarised in docs/design.md, Visibility and labels.
 """
 
 from __future__ import annotations
@@ -144,7 +144,8 @@ def assign_targets(
             a GT without a map), or a ``(G, H, W)`` array (e.g. ``mask_visib`` stacked).
         image: ``(H, W, 3)`` uint8 RGB; for ``visible_mbd`` without ``visibility`` the maps are
             computed from it (:func:`sempose.labels.visibility_maps` with ``mbd_params``).
-        strides, regress_ranges: FCOS levels (default P3–P7 and DESIGN §4's ranges).
+        strides, regress_ranges: FCOS levels (default P3–P7 with :data:`DEFAULT_REGRESS_RANGES`,
+            ``(−1, 64), (64, 128), (128, 256), (256, 512), (512, ∞)`` px of ``max(l, t, r, b)``).
         focal_ref: reference focal length of the depth code.
         threshold: keep cells with ``P(c) > threshold``. center_radius: in strides.
     """

@@ -298,8 +298,8 @@ def compute_image_maps(
     masks = [split.mask_visib(scene_id, im_id, i) for i in range(len(boxes))]
     if not masks:
         return []
-    # every mask must have the image's size: taking it from the first mask made all maps of the
-    # image vanish when that one was wrong (issue 16, item 4)
+    # every mask must have the image's size: taking the size from the first mask would make all
+    # maps of the image vanish when that one mask is wrong
     h, w = (split.rgb(scene_id, im_id) if image is None else image).shape[:2]
     for i, m in enumerate(masks):
         if m.shape != (h, w):

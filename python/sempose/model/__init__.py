@@ -1,4 +1,4 @@
-"""The SEMPose network, its losses and post-processing (paper Sec. 3, DESIGN §3).
+"""The SEMPose network, its losses and post-processing (paper Sec. 3; docs/design.md, Network).
 
 Quick use::
 

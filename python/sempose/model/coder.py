@@ -90,6 +90,10 @@ class PoseCoder:
         """Channels of the rotation code: 6 (6D) or 4 (quaternion)."""
         return 6 if self.rotation == "6d" else 4
 
+    def rotation_init(self) -> tuple[float, ...]:
+        """Code of the identity rotation, where the rotation head starts."""
+        return (1.0, 0.0, 0.0, 0.0, 1.0, 0.0) if self.rotation == "6d" else (1.0, 0.0, 0.0, 0.0)
+
     def translation_init(self) -> tuple[float, float, float]:
         """Code value the translation head starts from: zero offset at 1 m (normalised) depth."""
         return (0.0, 0.0, 0.0) if self.translation == "offset_depth" else (0.0, 0.0, 1.0)

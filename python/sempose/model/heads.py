@@ -1,4 +1,4 @@
-"""The four heads shared across the five levels (paper Sec. 3.3, DESIGN §3).
+"""The four heads shared across the five levels (paper Sec. 3.3; docs/design.md, Network).
 
 Every head maps ``[P3..P7]`` (each ``(B, C, H_l, W_l)``) to one tensor ``(B, P, K)`` over all
 points of all levels, concatenated in level order, row-major (y then x) within a level — the
@@ -178,11 +178,24 @@ def _pose_branch(
 
 
 class RotationHead(nn.Module):
-    """Rotation code ``(B, P, D)``: D = 6 (6D, init = identity) or 4 (quaternion, init = identity)."""
+    """Rotation code ``(B, P, D)``; ``init`` = the code it starts from
+    (:meth:`~sempose.model.coder.PoseCoder.rotation_init`; default: the identity of the 6D code
+    for D = 6, of the quaternion for D = 4)."""
 
-    def __init__(self, cin: int, width: int, dim: int, cfg: HeadConfig, kind: str = "iterative") -> None:
+    def __init__(
+        self,
+        cin: int,
+        width: int,
+        dim: int,
+        cfg: HeadConfig,
+        kind: str = "iterative",
+        init: Sequence[float] | None = None,
+    ) -> None:
         super().__init__()
-        init = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0) if dim == 6 else (1.0, 0.0, 0.0, 0.0)
+        if init is None:
+            init = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0) if dim == 6 else (1.0, 0.0, 0.0, 0.0)
+        if len(init) != dim:
+            raise ValueError(f"init: expected {dim} values (the code's size), got {len(init)}")
         self.branch = _pose_branch(kind, cin, width, dim, cfg, init)
 
     def forward(self, feats: Sequence[Tensor]) -> Tensor:

@@ -1,4 +1,4 @@
-"""SEMPose losses (paper Sec. 3.2, DESIGN §3), separate from the network (torchvision FCOS style).
+"""SEMPose losses (paper Sec. 3.2; docs/design.md, Network), separate from the network (as FCOS).
 
 Inputs: the head outputs of :meth:`sempose.model.SEMPose.forward` and, per image, the label
 assigner's targets (:func:`sempose.labels.assign_targets`) over all ``P`` points of P3..P7:

@@ -1,4 +1,4 @@
-"""Inference post-processing (DESIGN §3), vectorised and of fixed size.
+"""Inference post-processing (docs/design.md, Network), vectorised and of fixed size.
 
 Per image and level: the ``topk_candidates`` best (point, class) sigmoid scores (torch.topk on
 the flattened ``(P_l·C)`` scores, batched over images); over all levels the ``pre_nms_topk``

@@ -67,7 +67,8 @@ class SEMPose(nn.Module):
         width = h.channels or ch
         self.cls_head = ClassificationHead(ch, width, cfg.num_classes, h.num_convs, h.gn_groups, h.prior_prob)
         self.box_head = BoxHead(ch, width, h.num_convs, h.gn_groups)
-        self.rot_head = RotationHead(ch, width, self.coder.rot_dim, h, h.pose_head)
+        rot_init = self.coder.rotation_init()
+        self.rot_head = RotationHead(ch, width, self.coder.rot_dim, h, h.pose_head, rot_init)
         self.trans_head = TranslationHead(ch, width, h, h.pose_head, self.coder.translation_init())
         self.loss_fn = SEMPoseLoss(cfg.loss, self.coder, cfg.num_classes)
 

@@ -1,4 +1,4 @@
-"""TS-FPN neck (paper Sec. 3.1, DESIGN §3) and the plain FPN of ablation B0.
+"""TS-FPN neck (paper Sec. 3.1; docs/design.md, Network) and the plain FPN of ablation B0.
 
 Both take ``[C3, C4, C5]`` and return ``[P3, P4, P5, P6, P7]`` with ``channels`` channels and
 strides 8…128. Top-down: lateral 1×1 convs; the higher level is upsampled (nearest) **to the
