@@ -24,10 +24,10 @@ SECTIONS = (
     "Extending",
 )
 
-#: ``docs/design.md, Network`` / ``docs/design.md (Network)`` / ``docs/design.md: Network``, also
-#: with the section on the next comment line.
+#: ``docs/design.md, Network`` / ``docs/design.md (Network)`` / ``docs/design.md: Network``, the
+#: section also quoted or on the next comment line.
 POINTER = re.compile(
-    r"docs/design\.md(?:,| \(|:)[ \t]*(?:\n[ \t]*(?:#|//[/!]?|\*)?[ \t]*)?([A-Z][A-Za-z]*(?: [a-z]+)*)"
+    r"docs/design\.md(?:,| \(|:)[ \t]*(?:\n[ \t]*(?:#|//[/!]?|\*)?[ \t]*)?[\"'“]?([A-Z][A-Za-z]*(?: [a-z]+)*)"
 )
 LINK = re.compile(r"design\.md#([a-z0-9-]+)")
 SOURCES = ("python", "crates", "tests", "benchmarks", "scripts", "configs", "docs")
