@@ -24,10 +24,12 @@ SECTIONS = (
     "Extending",
 )
 
+#: A line break inside a comment or docstring, with the next line's comment marker.
+_BREAK = r"\n[ \t]*(?:#:?|//[/!]?|\*)?[ \t]*"
 #: ``docs/design.md, Network`` / ``docs/design.md (Network)`` / ``docs/design.md: Network``, the
-#: section also quoted or on the next comment line.
+#: section name also quoted or wrapped onto the next line.
 POINTER = re.compile(
-    r"docs/design\.md(?:,| \(|:)[ \t]*(?:\n[ \t]*(?:#|//[/!]?|\*)?[ \t]*)?[\"'“]?([A-Z][A-Za-z]*(?: [a-z]+)*)"
+    rf"docs/design\.md(?:,| \(|:)[ \t]*(?:{_BREAK})?[\"'“]?([A-Z][A-Za-z]*(?:(?:[ \t]|{_BREAK})[a-z]+)*)"
 )
 LINK = re.compile(r"design\.md#([a-z0-9-]+)")
 SOURCES = ("python", "crates", "tests", "benchmarks", "scripts", "configs", "docs")
@@ -60,7 +62,8 @@ def test_every_pointer_into_design_names_a_section():
     for path in source_files():
         text = path.read_text(encoding="utf-8", errors="replace")
         for m in POINTER.finditer(text):
-            if not any(m.group(1).startswith(s) for s in SECTIONS):
+            name = " ".join(re.sub(_BREAK, " ", m.group(1)).split())
+            if not any(name.startswith(s) for s in SECTIONS):
                 line = text.count("\n", 0, m.start()) + 1
                 bad.append(f"{path.relative_to(REPO)}:{line}: {m.group(0)!r}")
     assert not bad, "pointers to no section of docs/design.md:\n" + "\n".join(bad)
