@@ -27,9 +27,10 @@ SECTIONS = (
 #: A line break inside a comment or docstring, with the next line's comment marker.
 _BREAK = r"\n[ \t]*(?:#:?|//[/!]?|\*)?[ \t]*"
 #: ``docs/design.md, Network`` / ``docs/design.md (Network)`` / ``docs/design.md: Network``, the
-#: section name also quoted or wrapped onto the next line.
+#: file name also in backticks, the section name also quoted or wrapped onto the next line.
 POINTER = re.compile(
-    rf"docs/design\.md(?:,| \(|:)[ \t]*(?:{_BREAK})?[\"'“]?([A-Z][A-Za-z]*(?:(?:[ \t]|{_BREAK})[a-z]+)*)"
+    rf"docs/design\.md`{{0,2}}(?:,| \(|:)[ \t]*(?:{_BREAK})?[\"'“]?"
+    rf"([A-Z][A-Za-z]*(?:(?:[ \t]|{_BREAK})[a-z]+)*)"
 )
 LINK = re.compile(r"design\.md#([a-z0-9-]+)")
 SOURCES = ("python", "crates", "tests", "benchmarks", "scripts", "configs", "docs")
