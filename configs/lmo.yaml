@@ -15,7 +15,7 @@
 #   - Model selection on a held-out PBR scene (49), never on the test split.
 #   - An epoch is data.epoch_size = 16,000 images: 150 epochs = 150,000 steps of 16 = 2.4 M
 #     images, ~48 passes over the 50k PBR images.
-# Time per run (reasoned, not measured: no GPU was lent to this project; benchmarks/gpu_check.py
+# Time per run (reasoned, not measured: no GPU has run it yet; benchmarks/gpu_check.py
 # measures it): 0.15-0.35 s/step on one H100 (bf16, channels_last; see configs/ycbv.yaml for the
 # arithmetic) -> 6-15 h for 150,000 steps, at most about a day even at 0.5 s/step. `sempose train`
 # prints the projected wall time on its device after its first 25 steps.

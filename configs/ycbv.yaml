@@ -14,7 +14,7 @@
 #   - An epoch is data.epoch_size = 16,000 images (as mmdetection defines an epoch over a dataset;
 #     "all real + PBR images", ~163k, would make 150 epochs ~1.5 M steps, weeks on one GPU):
 #     150 epochs x 1,000 steps of 16 = 150,000 steps = 2.4 M images, ~15 passes over the data.
-# Time per run (reasoned, not measured: no GPU was lent to this project; benchmarks/gpu_check.py
+# Time per run (reasoned, not measured: no GPU has run it yet; benchmarks/gpu_check.py
 # measures it): a step of sempose-r50 at batch 16, 640x480, bf16 + channels_last is ~0.06 TFLOP
 # per image forward, ~3x that for training, ~3 TFLOP per step; at the 10-20 % of peak such convnets
 # reach on an H100 that is 0.15-0.35 s/step, i.e. 6-15 h for 150,000 steps, with validations
