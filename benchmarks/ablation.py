@@ -262,7 +262,7 @@ def run_spec(
     """What defines a run (compared on reruns)."""
     import torch
 
-    from sempose.train.trainer import cpu_has_native_bf16
+    from sempose.device import cpu_has_native_bf16
 
     cfg = copy.deepcopy(BASE_CONFIG)
     cfg["data"]["root"] = str(root)

@@ -108,7 +108,7 @@ def amp_dtype(device: torch.device) -> torch.dtype | None:
 
 
 def machine(device: torch.device) -> dict[str, Any]:
-    from sempose.train.trainer import device_name
+    from sempose.device import device_name
 
     info: dict[str, Any] = {
         "device": device_name(device),

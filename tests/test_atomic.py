@@ -14,14 +14,13 @@ from sempose import atomic
 from sempose import checkpoint as ckpt_io
 from sempose.data import bop
 from sempose.labels import cache
-from sempose.report import atomic_write
 
 
 def _writers():
     return {
         "atomic.write_bytes": lambda p: atomic.write_bytes(p, b"x"),
         "atomic.write_text": lambda p: atomic.write_text(p, "x"),
-        "report.atomic_write": lambda p: atomic_write(p, "x"),
+        "atomic.write": lambda p: atomic.write(p, "x"),
         "bop.atomic_write_text": lambda p: bop.atomic_write_text(p, "x"),
         "bop.atomic_write_bytes": lambda p: bop.atomic_write_bytes(p, b"x"),
         "checkpoint.save_atomic": lambda p: ckpt_io.save_atomic({"a": torch.zeros(2)}, p),

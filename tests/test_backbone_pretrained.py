@@ -155,7 +155,7 @@ def test_weight_files_load_with_weights_only(tmp_path) -> None:
 
 
 def test_from_scratch_defaults_and_sync_batchnorm() -> None:
-    from sempose.train.trainer import convert_sync_batchnorm
+    from sempose.device import convert_sync_batchnorm
 
     cfg = load_config("sempose-r50")
     assert (cfg.backbone.weights, cfg.backbone.norm, cfg.backbone.frozen_stages) == (None, "bn", 0)

@@ -13,7 +13,7 @@ import yaml
 from sempose import ConfigError
 from sempose import geometry as g
 from sempose.cli import main as cli_main
-from sempose.model import ABLATIONS, SEMPose, available_configs, build_model, load_config
+from sempose.model import ABLATIONS, SEMPoseNet, available_configs, build_model, load_config
 from sempose.model.backbone import ResNetBackbone
 from sempose.model.config import BackboneConfig
 from sempose.model.heads import IterativeHead, Tower
@@ -56,7 +56,7 @@ def test_shipped_configs_are_listed():
 def test_forward_loss_postprocess_shapes(name, ablation):
     rows = list(ABLATIONS) if ablation == "all" else [ablation] if ablation else []
     cfg = _small(name, rows)
-    model = SEMPose(cfg)
+    model = SEMPoseNet(cfg)
     x = torch.rand(2, 3, H, W)
     out = model(x)
     sizes = [(math.ceil(H / s), math.ceil(W / s)) for s in cfg.strides]
@@ -105,7 +105,7 @@ def test_forward_loss_postprocess_shapes(name, ablation):
 def test_bad_images_raise():
     from sempose import InvalidInputError
 
-    model = SEMPose(_small("sempose-r18-cpu"))
+    model = SEMPoseNet(_small("sempose-r18-cpu"))
     with pytest.raises(InvalidInputError, match="images"):
         model(torch.zeros(1, 3, 32, 32, dtype=torch.uint8))
     with pytest.raises(InvalidInputError, match="images"):
@@ -113,7 +113,7 @@ def test_bad_images_raise():
 
 
 def test_level_sizes_at_paper_resolution():
-    model = SEMPose(_small("sempose-r18-cpu")).eval()
+    model = SEMPoseNet(_small("sempose-r18-cpu")).eval()
     with torch.no_grad():
         out = model(torch.rand(1, 3, 480, 640))
     assert out["level_sizes"].tolist() == [[60, 80], [30, 40], [15, 20], [8, 10], [4, 5]]
@@ -121,7 +121,7 @@ def test_level_sizes_at_paper_resolution():
 
 
 def test_initial_pose_outputs_are_identity_and_unit_depth():
-    model = SEMPose(_small("sempose-r18-cpu")).eval()
+    model = SEMPoseNet(_small("sempose-r18-cpu")).eval()
     with torch.no_grad():
         out = model(torch.rand(1, 3, 64, 64))
     R = model.coder.decode_rotation(out["rotation"])
@@ -133,8 +133,8 @@ def test_initial_pose_outputs_are_identity_and_unit_depth():
 
 
 def test_iterations_parameter_and_shared_weights():
-    one = SEMPose(load_config("sempose-r18-cpu", {"head": {"iterations": 1}}))
-    three = SEMPose(load_config("sempose-r18-cpu", {"head": {"iterations": 3}}))
+    one = SEMPoseNet(load_config("sempose-r18-cpu", {"head": {"iterations": 1}}))
+    three = SEMPoseNet(load_config("sempose-r18-cpu", {"head": {"iterations": 3}}))
     count = lambda m: sum(p.numel() for p in m.rot_head.parameters())  # noqa: E731
     assert count(one) == count(three)  # refinement weights are shared across iterations
     head = three.rot_head.branch
@@ -285,7 +285,7 @@ def test_fewer_levels_match_the_assigner(levels):
     cfg = load_config("sempose-r18-cpu", small)
     assert cfg.strides == (8, 16, 32, 64, 128)[:levels]
     assert cfg.regress_ranges[-1][1] == math.inf and cfg.regress_ranges[:-1] == REGRESS_RANGES[: levels - 1]
-    model = SEMPose(cfg)
+    model = SEMPoseNet(cfg)
     Hb, Wb = 300, 400
     out = model(torch.rand(2, 3, Hb, Wb))
     assert len(out["level_sizes"]) == levels

@@ -136,7 +136,7 @@ def test_predict_overlay_label_is_white_on_dark():
 
 
 def test_report_has_facts_references_names_and_tiles(tiny_bop, tmp_path):
-    from sempose.report import DEMO_REFERENCE, PAPER_REFERENCE, machine_facts, write_report
+    from sempose.demo.report import DEMO_REFERENCE, PAPER_REFERENCE, machine_facts, write_report
 
     info = json.loads((tiny_bop.root / "models" / "models_info.json").read_text())
     info["1"]["name"] = "brick"
@@ -170,7 +170,7 @@ def test_report_has_facts_references_names_and_tiles(tiny_bop, tmp_path):
 @pytest.fixture
 def run_folder(tmp_path, tiny_bop):
     from sempose.model import load_config
-    from sempose.model.sempose import SEMPose
+    from sempose.model.sempose import SEMPoseNet
     from sempose.train import checkpoint as ckpt_io
 
     info = json.loads((tiny_bop.root / "models" / "models_info.json").read_text())
@@ -178,7 +178,7 @@ def run_folder(tmp_path, tiny_bop):
     (tiny_bop.root / "models" / "models_info.json").write_text(json.dumps(info))
     cfg = load_config("sempose-r18-cpu", {"objects": [1, 2], "input_size": [96, 64],
                                           "neck": {"channels": 16}, "head": {"gn_groups": 4}})  # fmt: skip
-    model = SEMPose(cfg)
+    model = SEMPoseNet(cfg)
     run = tmp_path / "run"
     ckpt_io.save_atomic(
         {"format": "sempose-checkpoint", "version": 1, "model_config": cfg.to_dict(), "obj_ids": [1, 2],

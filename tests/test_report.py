@@ -1,4 +1,4 @@
-"""report.md / report.html writer (sempose.report) on a real evaluator output of a tiny dataset."""
+"""report.md / report.html writer (sempose.demo.report) on a real evaluator output of a tiny dataset."""
 
 from __future__ import annotations
 
@@ -11,10 +11,7 @@ import numpy as np
 import pytest
 
 from sempose.data.results import Results
-from sempose.errors import InvalidInputError
-from sempose.evaluation import evaluate
-from sempose.evaluation import write_report as write_eval_report
-from sempose.report import (
+from sempose.demo.report import (
     DEMO_TARGETS,
     Target,
     learning_curve,
@@ -24,6 +21,9 @@ from sempose.report import (
     text_table,
     write_report,
 )
+from sempose.errors import InvalidInputError
+from sempose.evaluation import evaluate
+from sempose.evaluation import write_report as write_eval_report
 
 
 @pytest.fixture

@@ -130,7 +130,7 @@ def test_best_checkpoint_follows_validation_metric(tmp_path) -> None:
 def test_amp_resolution_on_cpu(monkeypatch) -> None:
     """CPU: ``auto``/``none`` train in fp32; ``bf16`` autocasts where the CPU has native bf16
     and is a ConfigError elsewhere; ``fp16`` needs CUDA."""
-    from sempose.train import trainer as tr
+    from sempose import device as tr
 
     cpu = torch.device("cpu")
     assert tr.resolve_amp("auto", cpu) is None and tr.resolve_amp("none", cpu) is None

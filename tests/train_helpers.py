@@ -95,7 +95,7 @@ def ddp_worker(rank: int, world: int, port: int, out: str) -> None:
     torch.set_num_threads(1)
     import torch.distributed as dist
 
-    from sempose.train.trainer import init_distributed
+    from sempose.device import init_distributed
 
     info = init_distributed("cpu")
     assert info.world_size == world and dist.get_backend() == "gloo"

@@ -20,7 +20,7 @@ Two graphs can be exported (``postprocess=``):
   ======== ============================ ==================================================
 
 - ``"none"``: the network only (dynamic batch ``B``): ``image (B, 3, H, W)`` → the raw head
-  tensors of :meth:`sempose.model.SEMPose.forward`: ``cls_logits (B, P, C)``,
+  tensors of :meth:`sempose.model.SEMPoseNet.forward`: ``cls_logits (B, P, C)``,
   ``bbox_regression (B, P, 4)``, ``rotation (B, P, 6|4)``, ``translation (B, P, 3)``
   (anchors and strides are constants of the input size; :func:`sempose.model.make_anchors`).
   With ``coder.rotation_frame: allocentric`` (in ``sempose.model_config``) the rotation code is
@@ -153,7 +153,7 @@ def export_onnx(
     opset: int = OPSET,
     check: bool = True,
 ) -> Path:
-    """Exports a :class:`sempose.model.SEMPose` to ONNX (atomic write); returns the path.
+    """Exports a :class:`sempose.model.SEMPoseNet` to ONNX (atomic write); returns the path.
 
     Args:
         model: the network (put in eval mode here; its ``cfg.input_size`` fixes H and W).
@@ -169,7 +169,7 @@ def export_onnx(
         raise InvalidInputError(f"postprocess: expected one of {POSTPROCESS_MODES}, got {postprocess!r}")
     cfg = getattr(model, "cfg", None)
     if cfg is None:
-        raise InvalidInputError("model: expected a sempose.model.SEMPose network (with .cfg)")
+        raise InvalidInputError("model: expected a sempose.model.SEMPoseNet network (with .cfg)")
     width, height = (int(v) for v in cfg.input_size)
     was_training = model.training
     image = torch.rand(1, 3, height, width, generator=torch.Generator().manual_seed(0))

@@ -91,7 +91,7 @@ class SEMPose:
     """A trained SEMPose network ready for inference (batched, any image size).
 
     Args:
-        model: a :class:`sempose.model.SEMPose` network.
+        model: a :class:`sempose.model.SEMPoseNet` network.
         device: ``"auto"`` (CUDA when available), ``"cpu"``, ``"cuda"`` or a ``torch.device``.
         score_threshold: detections below it are dropped (None: the model config's threshold).
         amp: ``torch.bfloat16`` / ``torch.float16`` runs the network (not the decoding) under
@@ -115,7 +115,7 @@ class SEMPose:
         self.model = model.to(device).eval()
         cfg = getattr(model, "cfg", None)
         if cfg is None:
-            raise InvalidInputError("model: expected a sempose.model.SEMPose network (with .cfg)")
+            raise InvalidInputError("model: expected a sempose.model.SEMPoseNet network (with .cfg)")
         self.width, self.height = (int(v) for v in cfg.input_size)
         self.objects = list(cfg.objects)
         self.score_threshold = score_threshold

@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any
 from sempose.errors import ConfigError, DatasetError
 
 if TYPE_CHECKING:
-    from sempose.model import SEMPose
+    from sempose.model import SEMPoseNet
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -51,7 +51,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
 
-def summary(model: SEMPose) -> dict:
+def summary(model: SEMPoseNet) -> dict:
     """Parameter counts (total and trainable) per part, plus the config's key switches."""
     cfg = model.cfg
     parts = {}
@@ -260,7 +260,7 @@ def _model_config(name_or_path: str, ablations: list[str]) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sempose.model import SEMPose
+    from sempose.model import SEMPoseNet
 
     if args.path is not None:
         if args.config is not None or args.ablation:
@@ -273,7 +273,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     name = args.config or "sempose-r50"
     cfg = _model_config(name, list(args.ablation))
-    info = summary(SEMPose(cfg))
+    info = summary(SEMPoseNet(cfg))
     if args.json:
         print(json.dumps(info))
         return 0

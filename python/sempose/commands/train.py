@@ -110,8 +110,8 @@ def run(args: argparse.Namespace) -> int:
         check_new_run(args.out, args.overwrite)
     import torch.distributed as dist
 
+    from sempose.device import init_distributed
     from sempose.train.run import build_trainer
-    from sempose.train.trainer import init_distributed
 
     info = init_distributed(cfg.schedule.device)
     try:

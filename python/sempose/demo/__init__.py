@@ -27,7 +27,7 @@ settings; ``<out>/demo_state.json`` records what was done and how long it took):
    (``<out>/predict``).
 5. **evaluate** — :class:`sempose.evaluation.Evaluator` on the test split (``<out>/eval``:
    ``metrics.json``, accuracy–threshold curves).
-6. **report** — ``<out>/report.md`` and ``<out>/report.html`` (:mod:`sempose.report`).
+6. **report** — ``<out>/report.md`` and ``<out>/report.html`` (:mod:`sempose.demo.report`).
 
 The code: :mod:`sempose.demo.config` (settings), :mod:`sempose.demo.planning` (timing run, step
 plan, wall-clock schedule), :mod:`sempose.demo.stages` (the stages) and :mod:`sempose.demo.run`

@@ -11,8 +11,7 @@ from typing import Any
 
 from sempose.demo.config import DEMO_HEIGHT, DEMO_WIDTH, DemoConfig, DemoResult, object_ids
 from sempose.demo.planning import read_jsonl
-from sempose.demo.stages import State, evaluate, make_data, predict, train
-from sempose.report import (
+from sempose.demo.report import (
     DEMO_REFERENCE,
     DEMO_TARGETS,
     PAPER_REFERENCE,
@@ -21,7 +20,8 @@ from sempose.report import (
     target_checks,
     text_table,
 )
-from sempose.report import write_report as write_run_report
+from sempose.demo.report import write_report as write_run_report
+from sempose.demo.stages import State, evaluate, make_data, predict, train
 
 
 def _fmt_s(s: float | None) -> str:

@@ -14,6 +14,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from sempose import atomic
 from sempose.demo.config import (
     DEMO_HEIGHT,
     DEMO_K,
@@ -25,7 +26,6 @@ from sempose.demo.config import (
 )
 from sempose.demo.planning import WALL_CLOCK_SLACK, plan_steps, probe_timing, wall_clock_scheduler
 from sempose.errors import InvalidInputError
-from sempose.report import atomic_write
 
 
 def _log(msg: str) -> None:
@@ -46,7 +46,7 @@ class State:
 
     def set(self, stage: str, **info: Any) -> None:
         self.data[stage] = info
-        atomic_write(self.path, json.dumps(self.data, indent=2, default=str) + "\n")
+        atomic.write(self.path, json.dumps(self.data, indent=2, default=str) + "\n")
 
     def get(self, stage: str) -> dict[str, Any]:
         return dict(self.data.get(stage, {}))
@@ -95,7 +95,7 @@ def make_data(cfg: DemoConfig, root: Path, workers: int) -> dict[str, Any]:
     )
     _log(f"data: generating {cfg.train_images} training + {cfg.test_images} test images into {root}")
     s = generate(root, synth, progress=cfg.progress)
-    atomic_write(marker, json.dumps(want, indent=2) + "\n")
+    atomic.write(marker, json.dumps(want, indent=2) + "\n")
     return {"reused": False, "images": dict(s.images), "gts": dict(s.gts), "targets": s.targets}
 
 
@@ -154,7 +154,7 @@ def train(
             f"{sched['iterations']} steps in {left / 60:.1f} min (validation every {sched['val_every']})"
         )
         tdir.mkdir(parents=True, exist_ok=True)
-        atomic_write(plan_path, json.dumps(plan, indent=2) + "\n")
+        atomic.write(plan_path, json.dumps(plan, indent=2) + "\n")
     d = copy.deepcopy(base)
     offset = float(plan.get("minutes_done", 0.0)) if resume is not None else 0.0
     budget_min = float(plan["time_limit_min"])
@@ -188,7 +188,7 @@ def train(
         step=result.step,
         minutes_done=round(offset + (time.time() - t_train) / 60.0, 3),
     )
-    atomic_write(plan_path, json.dumps(plan, indent=2) + "\n")
+    atomic.write(plan_path, json.dumps(plan, indent=2) + "\n")
     if result.status == "interrupted":
         raise KeyboardInterrupt
     return {**plan, "reused": False}

@@ -130,7 +130,7 @@ def plot_curves(result: EvalResult, out_dir: str | os.PathLike[str]) -> list[Pat
     save(fig, "curve_add.png")
 
     fig, ax = plt.subplots(figsize=(6.5, 4.5))
-    from sempose.report import object_names
+    from sempose.data.names import object_names
 
     names = object_names(result.metrics)
     for o in objs:

@@ -16,13 +16,13 @@ Modules: :mod:`~sempose.model.config` (YAML configs, ablation switches),
 
 from sempose.model.coder import PoseCoder
 from sempose.model.config import ABLATIONS, ModelConfig, apply_ablation, available_configs, load_config
-from sempose.model.sempose import SEMPose, build_model, make_anchors
+from sempose.model.sempose import SEMPoseNet, build_model, make_anchors
 
 __all__ = [
     "ABLATIONS",
     "ModelConfig",
     "PoseCoder",
-    "SEMPose",
+    "SEMPoseNet",
     "apply_ablation",
     "available_configs",
     "build_model",

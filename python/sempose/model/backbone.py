@@ -19,7 +19,7 @@ from torch import Tensor, nn
 from torchvision.ops import FrozenBatchNorm2d
 
 from sempose.errors import ConfigError
-from sempose.model.config import BackboneConfig
+from sempose.model.config import BackboneConfig, resolved_frozen_stages, resolved_norm
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -125,22 +125,6 @@ def _enum_state_dict(name: str, weights: str) -> dict[str, Tensor]:
     return load_state_dict_file(path)
 
 
-def resolved_norm(cfg: BackboneConfig) -> str:
-    """``norm: auto`` → ``frozen_bn`` with pretrained weights (as every peer: ImageNet statistics
-    are kept, batch-16 statistics of 640×480 pose images would replace them), ``bn`` from scratch."""
-    if cfg.norm == "auto":
-        return "frozen_bn" if cfg.weights else "bn"
-    return cfg.norm
-
-
-def resolved_frozen_stages(cfg: BackboneConfig) -> int:
-    """``frozen_stages: null`` → 2 (stem + layer1, torchvision's and mmdetection's default) with
-    pretrained weights, 0 from scratch."""
-    if cfg.frozen_stages is None:
-        return 2 if cfg.weights else 0
-    return int(cfg.frozen_stages)
-
-
 class ResNetBackbone(nn.Module):
     """torchvision ResNet trunk. ``forward(images) -> [C3, C4, C5]``.
 
@@ -201,7 +185,5 @@ __all__ = [
     "hub_weight_file",
     "load_state_dict_file",
     "out_channels",
-    "resolved_frozen_stages",
-    "resolved_norm",
     "scaled_resnet",
 ]

@@ -21,7 +21,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from sempose import geometry_torch as gt
+from sempose import geometry_torch as tgeo
 from sempose.geometry import DEFAULT_FOCAL_REF
 
 DIRECT_T_SCALE = 1000.0  # mm per unit of the direct (C1) translation code
@@ -111,27 +111,27 @@ class PoseCoder:
     def decode_rotation(self, code: Tensor) -> Tensor:
         """``(..., D)`` → ``(..., 3, 3)`` (eps-guarded: always finite)."""
         if self.rotation == "6d":
-            return gt.rot6d_to_matrix(code)
-        return gt.quaternion_to_matrix(code)
+            return tgeo.rot6d_to_matrix(code)
+        return tgeo.quaternion_to_matrix(code)
 
     def encode_rotation(self, R: Tensor) -> Tensor:
         """``(..., 3, 3)`` → ``(..., D)``."""
         if self.rotation == "6d":
-            return gt.matrix_to_rot6d(R)
+            return tgeo.matrix_to_rot6d(R)
         return matrix_to_quaternion(R)
 
     def rotation_target(self, R: Tensor, t: Tensor) -> Tensor:
         """The rotation the code must decode to, for the GT pose ``R (..., 3, 3)``,
         ``t (..., 3)`` (any unit): R (egocentric) or ``R_ray(t)ᵀ · R`` (allocentric)."""
         if self.rotation_frame == "allocentric":
-            return gt.egocentric_to_allocentric(R, t)
+            return tgeo.egocentric_to_allocentric(R, t)
         return R
 
     def pose_rotation(self, R_code: Tensor, t: Tensor) -> Tensor:
         """Inverse of :meth:`rotation_target`: the decoded code's rotation ``(..., 3, 3)`` and
         the (predicted) ``t (..., 3)`` → the camera-frame (egocentric) R."""
         if self.rotation_frame == "allocentric":
-            return gt.allocentric_to_egocentric(R_code, t)
+            return tgeo.allocentric_to_egocentric(R_code, t)
         return R_code
 
     # -- translation -------------------------------------------------------------------------
@@ -140,18 +140,18 @@ class PoseCoder:
         ``K (..., 3, 3)`` broadcast."""
         if self.translation == "direct":
             return code * DIRECT_T_SCALE
-        return gt.decode_translation(code, anchors, strides, K, self.focal_ref)
+        return tgeo.decode_translation(code, anchors, strides, K, self.focal_ref)
 
     def encode_translation(self, t: Tensor, anchors: Tensor, strides: Tensor, K: Tensor) -> Tensor:
         """``t (..., 3)`` mm → code ``(..., 3)``."""
         if self.translation == "direct":
             return t / DIRECT_T_SCALE
-        return gt.encode_translation(t, anchors, strides, K, self.focal_ref)
+        return tgeo.encode_translation(t, anchors, strides, K, self.focal_ref)
 
     def decode_target_translation(self, trans: Tensor, anchors: Tensor, strides: Tensor, K: Tensor) -> Tensor:
         """GT t (mm) from the label assigner's ``trans`` targets, which always use the
         ``offset_depth`` code of :mod:`sempose.geometry` with this coder's ``focal_ref``."""
-        return gt.decode_translation(trans, anchors, strides, K, self.focal_ref)
+        return tgeo.decode_translation(trans, anchors, strides, K, self.focal_ref)
 
     def decode(
         self, reg: Tensor, rot: Tensor, trans: Tensor, anchors: Tensor, strides: Tensor, K: Tensor

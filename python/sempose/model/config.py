@@ -35,7 +35,7 @@ import yaml
 from sempose.errors import ConfigError
 
 STRIDES: tuple[int, ...] = (8, 16, 32, 64, 128)
-#: FCOS regress ranges of ``max(l, t, r, b)`` (px) of P3..P7 (DESIGN §4).
+#: FCOS regress ranges of ``max(l, t, r, b)`` (px) of P3..P7: FCOS's own (docs/design.md, Network).
 REGRESS_RANGES: tuple[tuple[float, float], ...] = (
     (-1.0, 64.0),
     (64.0, 128.0),
@@ -67,6 +67,22 @@ class BackboneConfig:
     norm: str = "auto"
     frozen_stages: int | None = None
     width: float = 1.0
+
+
+def resolved_norm(cfg: BackboneConfig) -> str:
+    """``norm: auto`` → ``frozen_bn`` with pretrained weights (as every peer: ImageNet statistics
+    are kept, batch-16 statistics of 640×480 pose images would replace them), ``bn`` from scratch."""
+    if cfg.norm == "auto":
+        return "frozen_bn" if cfg.weights else "bn"
+    return cfg.norm
+
+
+def resolved_frozen_stages(cfg: BackboneConfig) -> int:
+    """``frozen_stages: null`` → 2 (stem + layer1, torchvision's and mmdetection's default) with
+    pretrained weights, 0 from scratch."""
+    if cfg.frozen_stages is None:
+        return 2 if cfg.weights else 0
+    return int(cfg.frozen_stages)
 
 
 @dataclass
@@ -216,8 +232,6 @@ class ModelConfig:
         for row in list(cfg.ablations):
             apply_ablation(cfg, row, record=False)
         validate(cfg)
-        from sempose.model.backbone import resolved_frozen_stages, resolved_norm
-
         cfg.backbone.norm = resolved_norm(cfg.backbone)
         cfg.backbone.frozen_stages = resolved_frozen_stages(cfg.backbone)
         return cfg
@@ -446,5 +460,7 @@ __all__ = [
     "available_configs",
     "load_config",
     "read_config_dict",
+    "resolved_frozen_stages",
+    "resolved_norm",
     "validate",
 ]

@@ -1,6 +1,6 @@
 """SEMPose losses (paper Sec. 3.2, DESIGN §3), separate from the network (torchvision FCOS style).
 
-Inputs: the head outputs of :meth:`sempose.model.SEMPose.forward` and, per image, the label
+Inputs: the head outputs of :meth:`sempose.model.SEMPoseNet.forward` and, per image, the label
 assigner's targets (:func:`sempose.labels.assign_targets`) over all ``P`` points of P3..P7:
 
 - ``labels (P,) int64``: class index ``0..C−1``, ``−1`` = negative;
@@ -43,7 +43,7 @@ import torch
 from torch import Tensor
 from torchvision.ops import generalized_box_iou_loss, sigmoid_focal_loss
 
-from sempose import geometry_torch as gt
+from sempose import geometry_torch as tgeo
 from sempose.errors import InvalidInputError
 from sempose.model.coder import PoseCoder, matrix_to_quaternion
 from sempose.model.config import LossConfig
@@ -122,9 +122,9 @@ def ignore_mask(targets: Sequence[Mapping[str, Any]], labels: Tensor, num_classe
 def geodesic_loss(R_pred: Tensor, R_gt: Tensor, sym: Tensor | None = None) -> Tensor:
     """Per-sample geodesic angle (rad). With ``sym (N, S, 3, 3)``: min over ``R_gt·S_k``."""
     if sym is None:
-        return gt.geodesic_distance(R_gt, R_pred)
+        return tgeo.geodesic_distance(R_gt, R_pred)
     cands = R_gt[:, None] @ sym
-    return gt.geodesic_distance(cands, R_pred[:, None]).amin(dim=1)
+    return tgeo.geodesic_distance(cands, R_pred[:, None]).amin(dim=1)
 
 
 def chordal_loss(R_pred: Tensor, R_gt: Tensor, sym: Tensor | None = None, eps: float = 1e-12) -> Tensor:
@@ -245,7 +245,7 @@ class SEMPoseLoss:
 
         # the code's frame (allocentric: relative to the GT viewing ray; symmetries act on the
         # model side, R·S_k, so they commute with the change of frame)
-        R_gt = self.coder.rotation_target(gt.rot6d_to_matrix(tg["rot6d"][pos]), t_gt)
+        R_gt = self.coder.rotation_target(tgeo.rot6d_to_matrix(tg["rot6d"][pos]), t_gt)
         sym = self._symmetries(targets, tg["gt_index"], pos)
         rot = outputs["rotation"][pos]
         if self.coder.rotation == "6d":

@@ -54,7 +54,7 @@ def postprocess_detections(
     """Detections per image.
 
     Args:
-        outputs: :meth:`SEMPose.forward` outputs (``cls_logits (B,P,C)``, ``bbox_regression``,
+        outputs: :meth:`SEMPoseNet.forward` outputs (``cls_logits (B,P,C)``, ``bbox_regression``,
             ``rotation``, ``translation``, ``anchors (P,2)``, ``strides (P,)``,
             ``level_sizes (L,2)``, ``image_size (2,)`` = (H, W) of the input).
         K: ``(B, 3, 3)`` or ``(3, 3)`` intrinsics of the network input.

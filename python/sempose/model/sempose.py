@@ -1,7 +1,7 @@
 """The SEMPose network: ResNet → TS-FPN (or FPN) → class, box, rotation and translation heads.
 
-Structure follows torchvision FCOS: :meth:`SEMPose.forward` returns a dict of raw tensors;
-:meth:`SEMPose.compute_loss` (:mod:`sempose.model.losses`) and :meth:`SEMPose.postprocess`
+Structure follows torchvision FCOS: :meth:`SEMPoseNet.forward` returns a dict of raw tensors;
+:meth:`SEMPoseNet.compute_loss` (:mod:`sempose.model.losses`) and :meth:`SEMPoseNet.postprocess`
 (:mod:`sempose.model.postprocess`) are separate; :class:`~sempose.model.coder.PoseCoder` owns
 every encode/decode.
 
@@ -43,7 +43,7 @@ def make_anchors(
     return torch.cat(anchors), torch.cat(all_strides)
 
 
-class SEMPose(nn.Module):
+class SEMPoseNet(nn.Module):
     """SEMPose built from a :class:`~sempose.model.config.ModelConfig`.
 
     ``forward(images)`` returns ``{"cls_logits" (B,P,C), "bbox_regression" (B,P,4)
@@ -135,13 +135,13 @@ class SEMPose(nn.Module):
         return self.postprocess(self(images), K, orig_K, orig_sizes)
 
 
-def build_model(cfg: ModelConfig | str | Mapping[str, Any], **overrides: Any) -> SEMPose:
+def build_model(cfg: ModelConfig | str | Mapping[str, Any], **overrides: Any) -> SEMPoseNet:
     """SEMPose from a config object, a shipped config name / YAML path, or a mapping."""
     from sempose.model.config import load_config
 
     if not isinstance(cfg, ModelConfig):
         cfg = load_config(cfg, overrides or None)
-    return SEMPose(cfg)
+    return SEMPoseNet(cfg)
 
 
-__all__ = ["SEMPose", "build_model", "make_anchors"]
+__all__ = ["SEMPoseNet", "build_model", "make_anchors"]

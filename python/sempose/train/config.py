@@ -410,7 +410,6 @@ def validate(cfg: TrainConfig) -> None:
             )
 
 
-
 def val_metric_names() -> tuple[str, ...]:
     """The metrics ``data.val.metric`` may name (higher = better): the validation's recalls (%),
     AUCs and BOP average recalls, as the evaluator's ``overall`` block names them."""

@@ -24,9 +24,10 @@ import numpy as np
 import torch
 from torch import nn
 
+from sempose.device import current_dist
 from sempose.errors import ConfigError
 from sempose.train.config import TrainConfig, held_out_sources
-from sempose.train.trainer import Trainer, current_dist, sempose_step
+from sempose.train.trainer import Trainer, sempose_step
 
 
 class Validator:

@@ -1,4 +1,4 @@
-"""The training loop (DESIGN §7): AdamW + OneCycle + gradient clipping, AMP, DDP, exact resume.
+"""The training loop: AdamW + OneCycle + gradient clipping, AMP, DDP, exact resume.
 
 :class:`Trainer` is model-agnostic: it is given a module, a dataset, a collate function, a
 ``sampler`` (:class:`sempose.data.dataset.ResumableSampler`: the data order is a function of
@@ -12,7 +12,8 @@ step of the SEMPose network.
   is not cycled (AdamW betas stay as configured). Gradients are clipped at L2 norm
   ``optim.clip_grad_norm`` (after unscaling under fp16).
 - **Devices**: CUDA (AMP bf16 or fp16 with a GradScaler, channels_last) or CPU (fp32, or bf16
-  autocast with ``schedule.amp: bf16`` on CPUs with native bf16: AMX / AVX512-BF16).
+  autocast with ``schedule.amp: bf16`` on CPUs with native bf16: AMX / AVX512-BF16); the device,
+  AMP and DDP probes live in :mod:`sempose.device`, the figure in :mod:`sempose.train.plots`.
 - **DDP**: when launched by ``torchrun`` (``WORLD_SIZE > 1``) the process group is gloo on CPU,
   NCCL on CUDA; each rank reads its own shard of the sampler; rank 0 logs, validates and writes
   checkpoints.
@@ -33,7 +34,6 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-import os
 import signal
 import sys
 import time
@@ -47,9 +47,19 @@ import torch.distributed as dist
 from torch import nn
 from torch.utils.data import DataLoader, Dataset
 
+from sempose import atomic
 from sempose import checkpoint as ckpt_io
+from sempose.device import (
+    convert_sync_batchnorm,
+    current_dist,
+    device_name,
+    resolve_amp,
+    resolve_device,
+    unwrap,
+)
 from sempose.errors import ConfigError, DatasetError, InvalidInputError
 from sempose.train.config import TrainConfig, config_to_dict, is_test_split
+from sempose.train.plots import plot_curves
 
 StepFn = Callable[[nn.Module, Any, torch.device], Mapping[str, torch.Tensor]]
 ValidateFn = Callable[[nn.Module, int], Mapping[str, float]]
@@ -58,128 +68,10 @@ ValidateFn = Callable[[nn.Module, int], Mapping[str, float]]
 RESUME_KEYS = ("optim", "schedule.epochs", "schedule.iterations", "schedule.batch_size", "schedule.seed")
 
 
-# ---------------------------------------------------------------------------------------------
-# distributed helpers
-
-
-@dataclass
-class DistInfo:
-    rank: int = 0
-    world_size: int = 1
-    local_rank: int = 0
-
-    @property
-    def is_main(self) -> bool:
-        return self.rank == 0
-
-    @property
-    def enabled(self) -> bool:
-        return self.world_size > 1
-
-
-def init_distributed(device: str = "auto") -> DistInfo:
-    """Initialises the process group when launched by torchrun (``WORLD_SIZE > 1`` in the env).
-
-    Backend: NCCL when training on CUDA, gloo otherwise. Returns rank/world size (1 process
-    when not distributed)."""
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    if world <= 1:
-        return DistInfo()
-    rank = int(os.environ.get("RANK", "0"))
-    local = int(os.environ.get("LOCAL_RANK", str(rank)))
-    use_cuda = resolve_device(device, local).type == "cuda"
-    if not dist.is_initialized():
-        if use_cuda:
-            torch.cuda.set_device(local)
-        dist.init_process_group(backend="nccl" if use_cuda else "gloo")
-    return DistInfo(rank=dist.get_rank(), world_size=dist.get_world_size(), local_rank=local)
-
-
-def current_dist() -> DistInfo:
-    if dist.is_available() and dist.is_initialized():
-        return DistInfo(dist.get_rank(), dist.get_world_size(), int(os.environ.get("LOCAL_RANK", "0")))
-    return DistInfo()
-
-
-def resolve_device(name: str, local_rank: int = 0) -> torch.device:
-    if name == "cpu" or (name == "auto" and not torch.cuda.is_available()):
-        return torch.device("cpu")
-    if name == "cuda" and not torch.cuda.is_available():
-        raise ConfigError("config key 'schedule.device' is 'cuda' but no CUDA device is available")
-    return torch.device("cuda", local_rank)
-
-
-def cpu_has_native_bf16() -> bool:
-    """Whether this CPU computes bf16 convolutions natively (AMX or AVX512-BF16 through oneDNN);
-    elsewhere PyTorch emulates bf16 on the CPU and it is slower than fp32."""
-    try:
-        native = torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported()
-    except AttributeError:  # older torch without the probes
-        native = False
-    return bool(native and torch.backends.mkldnn.is_available())
-
-
-def resolve_amp(amp: str, device: torch.device) -> torch.dtype | None:
-    """``auto``: bf16 on CUDA when supported, else fp16; none on CPU (fp32, reproducible on any
-    CPU). ``bf16`` on the CPU: autocast to bf16 where the CPU has native bf16 (see
-    :func:`cpu_has_native_bf16`; a :class:`ConfigError` elsewhere); ``fp16`` needs CUDA."""
-    if amp == "none":
-        return None
-    if device.type != "cuda":
-        if amp == "auto":
-            return None
-        if amp == "fp16":
-            raise ConfigError(
-                "config key 'schedule.amp' is 'fp16', which needs CUDA; on the CPU use bf16 or none"
-            )
-        if not cpu_has_native_bf16():
-            raise ConfigError(
-                "config key 'schedule.amp' is 'bf16' but this CPU has no native bf16 (AMX or AVX512-BF16): "
-                "PyTorch would emulate it, slower than fp32; use 'none'"
-            )
-        return torch.bfloat16
-    if amp == "auto":
-        return torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16
-    return torch.bfloat16 if amp == "bf16" else torch.float16
-
-
-def convert_sync_batchnorm(model: nn.Module, device: torch.device, enabled: bool = True) -> nn.Module:
-    """Under DDP on CUDA, trainable ``BatchNorm*`` layers become ``SyncBatchNorm`` (statistics
-    over the global batch, not the 4 images of one GPU under ``torchrun --nproc_per_node 4``).
-    ``FrozenBatchNorm2d`` (pretrained backbones) is not a BatchNorm subclass and stays as it is;
-    so does everything on the CPU (torch's SyncBatchNorm needs a GPU: gloo runs keep per-rank BN)."""
-    if not enabled or device.type != "cuda":
-        return model
-    if not any(isinstance(m, nn.modules.batchnorm._BatchNorm) for m in model.modules()):
-        return model
-    return nn.SyncBatchNorm.convert_sync_batchnorm(model)
-
-
-def unwrap(model: nn.Module) -> nn.Module:
-    return model.module if isinstance(model, nn.parallel.DistributedDataParallel) else model
-
-
 #: The projection of the run's wall time skips this many steps (CUDA/cuDNN warm-up, loader start)
 #: and then times this many (data loading, step, logging and checkpoints included).
 PROJECTION_SKIP = 5
 PROJECTION_STEPS = 20
-
-
-def device_name(device: torch.device) -> str:
-    """The GPU's name (``torch.cuda.get_device_name``) or the CPU's model and torch thread count."""
-    if device.type == "cuda":
-        return torch.cuda.get_device_name(device)
-    import platform
-
-    model = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{model}, {torch.get_num_threads()} torch threads"
 
 
 def project_wall_time(
@@ -201,7 +93,7 @@ def project_wall_time(
 
 
 def sempose_step(model: nn.Module, batch: Mapping[str, Any], device: torch.device) -> dict[str, torch.Tensor]:
-    """Forward + loss of :class:`sempose.model.SEMPose` on a collated batch
+    """Forward + loss of :class:`sempose.model.SEMPoseNet` on a collated batch
     (:func:`sempose.data.dataset.collate`): ``images`` uint8 ``(B, 3, H, W)``, ``K (B, 3, 3)``,
     ``targets`` (list of per-image dicts)."""
     images = batch["images"].to(device, non_blocking=True)
@@ -475,7 +367,7 @@ class Trainer:
                 if int(rec.get("step", 0)) <= self.step:
                     kept.append(line)
                     self._history.append(rec)
-            _write_text_atomic(log, "".join(k + "\n" for k in kept))
+            atomic.write_text(log, "".join(k + "\n" for k in kept))
 
     # -- logging ------------------------------------------------------------------------------
 
@@ -599,7 +491,7 @@ class Trainer:
         elif self.dist.is_main:
             (self.out_dir / "metrics.jsonl").write_text("")
         if self.dist.is_main:
-            _write_text_atomic(self.out_dir / "config.json", json.dumps(self.cfg_dict, indent=2) + "\n")
+            atomic.write_text(self.out_dir / "config.json", json.dumps(self.cfg_dict, indent=2) + "\n")
         self._open_tensorboard()
         sc = self.cfg.schedule
         clip = self.cfg.optim.clip_grad_norm
@@ -708,61 +600,11 @@ class Trainer:
         return TrainResult(status, self.step, self.total_steps, losses, self.best_metric, self.out_dir)
 
 
-# ---------------------------------------------------------------------------------------------
-
-
-def _write_text_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
-def plot_curves(
-    history: list[Mapping[str, Any]], path: Path, val_key: str = "add_or_adds_recall_0.1d"
-) -> None:
-    """Train loss (log scale) and the validation metric against steps, written atomically."""
-    train = [(r["step"], r["loss"]) for r in history if r.get("kind") == "train" and "loss" in r]
-    val = [(r["step"], r[val_key]) for r in history if r.get("kind") == "val" and val_key in r]
-    if not train and not val:
-        return
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 4), dpi=100)
-    if train:
-        xs, ys = zip(*train, strict=True)
-        ax.plot(xs, ys, color="tab:blue", lw=1, label="train loss")
-        if min(ys) > 0:
-            ax.set_yscale("log")
-    ax.set_xlabel("step")
-    ax.set_ylabel("train loss", color="tab:blue")
-    if val:
-        ax2 = ax.twinx()
-        xs, ys = zip(*val, strict=True)
-        ax2.plot(xs, ys, "o-", color="tab:red", lw=1.5, label=f"val {val_key}")
-        ax2.set_ylabel(f"val {val_key}", color="tab:red")
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp)
-    plt.close(fig)
-    os.replace(tmp, path)
-
-
 __all__ = [
-    "DistInfo",
+    "PROJECTION_SKIP",
+    "PROJECTION_STEPS",
     "TrainResult",
     "Trainer",
-    "convert_sync_batchnorm",
-    "current_dist",
-    "device_name",
-    "init_distributed",
-    "plot_curves",
     "project_wall_time",
-    "resolve_amp",
-    "resolve_device",
     "sempose_step",
-    "unwrap",
 ]

@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from sempose import atomic
+from sempose.data.names import object_names
 from sempose.errors import InvalidInputError
 
 #: (metrics key(s), column header, number format): the paper's columns first. A key may be a
@@ -64,7 +65,7 @@ TABLE_LEGEND = (
     "instances; MEAN: mean over objects."
 )
 
-#: The paper's headline numbers (DESIGN §8): real data, ResNet-50, 640×480, GPU training.
+#: The paper's headline numbers (its Tables 2 and 3): real data, ResNet-50, 640×480, GPU training.
 PAPER_REFERENCE: tuple[dict[str, Any], ...] = (
     {"row": "paper, YCB-V (real test images, ResNet-50, 640×480)", "auc_adds_vocap": 92.2,
      "auc_add_or_adds_vocap": 85.2, "mean_translation_error_cm": 2.06, "mean_rotation_error_deg": 24.52},
@@ -131,27 +132,6 @@ def _get(d: Mapping[str, Any], key: str | tuple[str, ...]) -> Any:
         if d.get(k) is not None:
             return d[k]
     return None
-
-
-def object_names(metrics: Mapping[str, Any]) -> dict[int, str]:
-    """``obj_id -> name`` from the ``models_info.json`` named in ``metrics["models_info"]`` (its
-    ``name`` fields: the synthetic set has them, BOP datasets do not); ``{}`` when unavailable."""
-    import json
-
-    path = metrics.get("models_info")
-    if not isinstance(path, str) or not Path(path).is_file():
-        return {}
-    try:
-        info = json.loads(Path(path).read_text())
-    except (OSError, ValueError):
-        return {}
-    if not isinstance(info, Mapping):
-        return {}
-    return {
-        int(k): str(v["name"])
-        for k, v in info.items()
-        if str(k).isdigit() and isinstance(v, Mapping) and isinstance(v.get("name"), str)
-    }
 
 
 def results_table(
@@ -228,7 +208,7 @@ def machine_facts(device: str | None = None) -> dict[str, str]:
     try:
         import torch
 
-        from sempose.train.trainer import cpu_has_native_bf16
+        from sempose.device import cpu_has_native_bf16
 
         facts["CPU threads"] = f"{n_cpu} logical CPUs"
         flags = ""
@@ -310,7 +290,7 @@ def _save_png(fig: Any, path: Path) -> Path:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=100, bbox_inches="tight")
     plt.close(fig)
-    atomic_write(path, buf.getvalue())
+    atomic.write(path, buf.getvalue())
     return path
 
 
@@ -402,17 +382,12 @@ def overlay_grid(
     ok, buf = cv2.imencode(".png", grid)
     if not ok:  # pragma: no cover - OpenCV always encodes uint8 BGR
         raise InvalidInputError(f"overlay_grid: cannot encode {path}")
-    atomic_write(Path(path), buf.tobytes())
+    atomic.write(Path(path), buf.tobytes())
     return Path(path)
 
 
 # ---------------------------------------------------------------------------------------------
 # writers
-
-
-def atomic_write(path: str | os.PathLike[str], data: bytes | str) -> Path:
-    """Writes ``data`` (bytes, or str as UTF-8) atomically; see :mod:`sempose.atomic`."""
-    return atomic.write(path, data)
 
 
 def _fmt_info(v: Any) -> str:
@@ -688,11 +663,11 @@ def write_report(
     md_figs.update(figs)
     html_figs.update(figs)
     links = {c: Path(os.path.relpath(p.resolve(), out.resolve())).as_posix() for c, p in md_figs.items()}
-    paths["md"] = atomic_write(
+    paths["md"] = atomic.write(
         out / "report.md",
         render_markdown(title, metrics, history, links, info, targets, intro, facts, references) + "\n",
     )
-    paths["html"] = atomic_write(
+    paths["html"] = atomic.write(
         out / "report.html",
         render_html(
             title, metrics, history, html_figs, info, targets, intro, facts, references,
@@ -710,10 +685,8 @@ __all__ = [
     "PAPER_COLUMNS",
     "TABLE_LEGEND",
     "Target",
-    "atomic_write",
     "learning_curve",
     "machine_facts",
-    "object_names",
     "markdown_table",
     "overlay_grid",
     "plot_training",
