@@ -142,10 +142,6 @@ def _example_K(width: int, height: int) -> Tensor:
     return torch.tensor([[[f, 0.0, width / 2.0], [0.0, f, height / 2.0], [0.0, 0.0, 1.0]]])
 
 
-def _write_atomic_bytes(path: Path, data: bytes) -> None:
-    atomic.write_bytes(path, data)
-
-
 def export_onnx(
     model: nn.Module,
     out: str | os.PathLike[str],
@@ -218,7 +214,7 @@ def export_onnx(
     proto.producer_name = "sempose"
     if check:
         onnx.checker.check_model(proto)
-    _write_atomic_bytes(out, proto.SerializeToString())
+    atomic.write(out, proto.SerializeToString())
     return out
 
 
@@ -260,10 +256,10 @@ class OnnxSEMPose:
         import cv2
 
         from sempose.geometry import scale_intrinsics
-        from sempose.predict import Detection, _check_image, _check_K
+        from sempose.predict.predictor import Detection, check_image, check_K
 
-        image = _check_image(image)
-        K = _check_K(K)
+        image = check_image(image)
+        K = check_K(K)
         h, w = image.shape[:2]
         if (h, w) != (self.height, self.width):
             interp = cv2.INTER_AREA if self.width < w else cv2.INTER_LINEAR

@@ -6,8 +6,9 @@ For an image with ground truth (a BOP split and a results CSV), :func:`draw_eval
 - the **scored** estimates only (per image and object the top ``inst_count`` by score, as the
   evaluator keeps them; ``all_estimates=True`` draws every estimate of a target object), each as
   a contour coloured **green** when its ADD(-S) error (ADD-S for symmetric objects) to the GT it
-  is matched to is below ``0.1 × diameter`` and **red** otherwise (matching as the evaluator:
-  greedy by descending score to the unmatched GT with the lowest error),
+  is matched to is below ``0.1 × diameter`` and **red** otherwise (the evaluator's matching,
+  :func:`sempose.evaluation.matching.greedy_match`: by descending score to the unmatched GT
+  with the lowest error),
 - a label per estimate: object name (``models_info`` ``name``, else ``obj <id>``), score and the
   error in diameters (``0.07d``), in white on a dark box with a coloured edge; a target GT without
   any estimate is labelled ``missed``,
@@ -30,6 +31,11 @@ from typing import Any
 import cv2
 import numpy as np
 import numpy.typing as npt
+
+from sempose import atomic, metrics
+from sempose.data.bop import BopDataset
+from sempose.data.results import read_results
+from sempose.evaluation.matching import PairTable, greedy_match
 
 F64 = npt.NDArray[np.float64]
 
@@ -174,8 +180,6 @@ def scored_estimates(estimates: Sequence[Estimate], inst_count: Mapping[int, int
 
 
 def _pose_error(model: Model, e: Estimate, R_gt: F64, t_gt: F64) -> float:
-    from sempose import metrics
-
     pts = np.ascontiguousarray(model.vertices)
     fn = metrics.add_s if model.symmetric else metrics.add
     return float(
@@ -189,26 +193,34 @@ def match_estimates(
     models: Mapping[int, Model],
 ) -> list[tuple[int, float]]:
     """Per estimate ``(gt index or -1, ADD(-S) error mm or inf)``: per object, estimates in
-    descending score order each take the unmatched GT (``{"obj_id", "R", "t"}``) of their object
-    with the lowest ADD(-S) error (the evaluator's rule)."""
+    descending score order (ties: input order) each take the unmatched GT (``{"obj_id", "R",
+    "t"}``) of their object with the lowest finite ADD(-S) error; this is the evaluator's
+    threshold-free matching, :func:`sempose.evaluation.matching.greedy_match`."""
     out: list[tuple[int, float]] = [(-1, math.inf)] * len(estimates)
-    taken: set[int] = set()
     order = sorted(range(len(estimates)), key=lambda i: (estimates[i].obj_id, -estimates[i].score, i))
-    for i in order:
+    group: list[int] = []
+    est: list[int] = []
+    gt: list[int] = []
+    errors: list[float] = []
+    for i in order:  # pairs sorted by group (object), estimate rank, GT: PairTable's order
         e = estimates[i]
         m = models.get(e.obj_id)
         if m is None:
             continue
-        best, best_err = -1, math.inf
         for j, g in enumerate(gts):
-            if j in taken or int(g["obj_id"]) != e.obj_id:
-                continue
-            err = _pose_error(m, e, np.asarray(g["R"], np.float64), np.asarray(g["t"], np.float64))
-            if best < 0 or err < best_err:
-                best, best_err = j, err
-        if best >= 0:
-            taken.add(best)
-            out[i] = (best, best_err)
+            if int(g["obj_id"]) == e.obj_id:
+                group.append(e.obj_id)
+                est.append(i)
+                gt.append(j)
+                errors.append(
+                    _pose_error(m, e, np.asarray(g["R"], np.float64), np.asarray(g["t"], np.float64))
+                )
+    if not est:
+        return out
+    pairs = PairTable(np.asarray(group), np.asarray(est), np.asarray(gt))
+    err = np.asarray(errors, np.float64)
+    for p in greedy_match(pairs, err).tolist():
+        out[int(pairs.est[p])] = (int(pairs.gt[p]), float(err[p]))
     return out
 
 
@@ -342,9 +354,6 @@ def write_evaluated_overlays(
     ``results``; targets from ``test_targets_bop19.json`` when present, else every GT with
     ``visib_fract >= visib_gt_min``. ``symmetric_ids`` default: objects with symmetries in
     models_info (the BOP protocol). Returns the paths written."""
-    from sempose.data.bop import BopDataset, atomic_write_bytes
-    from sempose.data.results import read_results
-
     ds = BopDataset(dataset_root)
     sp = ds.split(split)
     res = read_results(results, split=sp)
@@ -384,6 +393,6 @@ def write_evaluated_overlays(
         if not ok:  # pragma: no cover - OpenCV always encodes uint8 RGB
             continue
         p = out / f"{key[0]:06d}_{key[1]:06d}.png"
-        atomic_write_bytes(p, buf.tobytes())
+        atomic.write(p, buf.tobytes(), fsync=False)
         paths.append(p)
     return paths

@@ -489,7 +489,7 @@ class Trainer:
         if resume is not None:
             self.resume(resume)
         elif self.dist.is_main:
-            (self.out_dir / "metrics.jsonl").write_text("")
+            atomic.write_text(self.out_dir / "metrics.jsonl", "")
         if self.dist.is_main:
             atomic.write_text(self.out_dir / "config.json", json.dumps(self.cfg_dict, indent=2) + "\n")
         self._open_tensorboard()
