@@ -150,7 +150,7 @@ def test_iterations_parameter_and_shared_weights():
 def test_unknown_keys_raise_config_error_naming_the_key(tmp_path):
     with pytest.raises(ConfigError, match="'colour'"):
         load_config("sempose-r18-cpu", {"colour": 1})
-    with pytest.raises(ConfigError, match=r"head\.'widht'"):
+    with pytest.raises(ConfigError, match=r"'head\.widht'"):
         load_config("sempose-r18-cpu", {"head": {"widht": 3}})
     with pytest.raises(ConfigError, match="neck.type"):
         load_config("sempose-r18-cpu", {"neck": {"type": "bifpn"}})

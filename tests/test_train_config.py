@@ -6,8 +6,9 @@ import json
 
 import pytest
 
+from sempose.config_loader import apply_overrides
 from sempose.errors import ConfigError
-from sempose.train.config import apply_overrides, config_from_dict, config_to_dict, load_config
+from sempose.train.config import config_from_dict, config_to_dict, load_config
 
 
 def test_yaml_and_overrides(tmp_path) -> None:

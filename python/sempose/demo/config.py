@@ -187,8 +187,9 @@ def train_config_dict(cfg: DemoConfig, root: Path) -> dict[str, Any]:
     """:data:`TRAIN_CONFIG` with the data root and ``cfg.overrides`` applied (validated)."""
     import torch
 
+    from sempose.config_loader import apply_overrides
     from sempose.device import cpu_has_native_bf16
-    from sempose.train.config import apply_overrides, config_from_dict, config_to_dict
+    from sempose.train.config import config_from_dict, config_to_dict
 
     d = copy.deepcopy(TRAIN_CONFIG)
     d["data"]["root"] = str(root)

@@ -15,23 +15,21 @@ E0      FCOS centre sampling instead of visible parts          ``assigner: cente
 ======  =====================================================  ================================
 
 E0 is handled by the label assigner (:mod:`sempose.labels`); the model only carries the switch.
-Unknown keys raise :class:`sempose.errors.ConfigError` naming the dotted key.
+Configs are read by the package's one loader (:mod:`sempose.config_loader`, the same rules as the
+training config): unknown keys and badly typed values raise :class:`sempose.errors.ConfigError`
+naming the dotted key.
 """
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import importlib.resources
-import types
-import typing
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
+from sempose.config_loader import build, deep_update, read_yaml
 from sempose.errors import ConfigError
 
 STRIDES: tuple[int, ...] = (8, 16, 32, 64, 128)
@@ -227,8 +225,13 @@ class ModelConfig:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> ModelConfig:
-        """Builds and validates a config; unknown keys raise :class:`ConfigError`."""
-        cfg = _build(cls, data, "")
+        """Builds and validates a config (:func:`sempose.config_loader.build`: unknown keys and
+        badly typed values raise :class:`ConfigError` naming the dotted key)."""
+        if data is None:
+            data = {}
+        if not isinstance(data, Mapping):
+            raise ConfigError(f"a model config must be a mapping, got {type(data).__name__}")
+        cfg = build(cls, data)
         for row in list(cfg.ablations):
             apply_ablation(cfg, row, record=False)
         validate(cfg)
@@ -282,7 +285,9 @@ def _set(cfg: ModelConfig, dotted: str, value: Any) -> None:
 def apply_ablation(cfg: ModelConfig, row: str, record: bool = True) -> ModelConfig:
     """Applies ablation ``row`` (``B0``, ``C0``, ``C1``, ``C2``, ``D0``, ``E0``) in place."""
     if row not in ABLATIONS:
-        raise ConfigError(f"ablations: unknown ablation {row!r}; expected one of {sorted(ABLATIONS)}")
+        raise ConfigError(
+            f"config key 'ablations': unknown ablation {row!r}; expected one of {sorted(ABLATIONS)}"
+        )
     for key, value in ABLATIONS[row].items():
         _set(cfg, key, value)
     if record and row not in cfg.ablations:
@@ -294,13 +299,13 @@ def validate(cfg: ModelConfig) -> None:
     """Checks choices and ranges; raises :class:`ConfigError` naming the key."""
     for key, choices in _CHOICES.items():
         if _get(cfg, key) not in choices:
-            raise ConfigError(f"{key}: {_get(cfg, key)!r} is not one of {list(choices)}")
+            raise ConfigError(f"config key '{key}' must be one of {list(choices)}, got {_get(cfg, key)!r}")
     if not cfg.objects:
-        raise ConfigError("objects: at least one object id is needed")
+        raise ConfigError("config key 'objects' must list at least one object id")
     if len(set(cfg.objects)) != len(cfg.objects):
-        raise ConfigError(f"objects: duplicate ids in {cfg.objects}")
+        raise ConfigError(f"config key 'objects' has duplicate ids: {cfg.objects}")
     if len(cfg.input_size) != 2 or min(cfg.input_size) < 1:
-        raise ConfigError(f"input_size: expected [width, height] > 0, got {cfg.input_size}")
+        raise ConfigError(f"config key 'input_size' must be [width, height] > 0, got {cfg.input_size}")
     positive = {
         "neck.channels": cfg.neck.channels,
         "head.gn_groups": cfg.head.gn_groups,
@@ -311,92 +316,37 @@ def validate(cfg: ModelConfig) -> None:
     }
     for key, value in positive.items():
         if value < 1:
-            raise ConfigError(f"{key}: must be >= 1, got {value}")
+            raise ConfigError(f"config key '{key}' must be >= 1, got {value}")
     for key in ("head.num_convs", "head.pose_convs", "head.iter_convs"):
         if _get(cfg, key) < 0:
-            raise ConfigError(f"{key}: must be >= 0, got {_get(cfg, key)}")
+            raise ConfigError(f"config key '{key}' must be >= 0, got {_get(cfg, key)}")
     if not 0.0 < cfg.backbone.width <= 4.0 or int(64 * cfg.backbone.width) < 8:
         raise ConfigError(
-            f"backbone.width: must be in (0, 4] with at least 8 stem channels, got {cfg.backbone.width}"
+            f"config key 'backbone.width' must be in (0, 4] with at least 8 stem channels, "
+            f"got {cfg.backbone.width}"
         )
     if cfg.backbone.width != 1.0 and cfg.backbone.weights:
         raise ConfigError(
-            f"backbone.width: pretrained weights ({cfg.backbone.weights}) exist only for width 1.0, "
+            f"config key 'backbone.width' must be 1.0 with pretrained weights ({cfg.backbone.weights}), "
             f"got {cfg.backbone.width}"
         )
     if not 3 <= cfg.neck.levels <= 5:
-        raise ConfigError(f"neck.levels: must be 3, 4 or 5 (P3..P5, P6, P7), got {cfg.neck.levels}")
+        raise ConfigError(
+            f"config key 'neck.levels' must be 3, 4 or 5 (P3..P5, P6, P7), got {cfg.neck.levels}"
+        )
     if cfg.backbone.frozen_stages is not None and not 0 <= cfg.backbone.frozen_stages <= 5:
-        raise ConfigError(f"backbone.frozen_stages: must be in 0..5, got {cfg.backbone.frozen_stages}")
+        raise ConfigError(
+            f"config key 'backbone.frozen_stages' must be in 0..5, got {cfg.backbone.frozen_stages}"
+        )
     if cfg.head.first_kernel % 2 != 1 or cfg.neck.attention_kernel % 2 != 1:
-        raise ConfigError("head.first_kernel / neck.attention_kernel: must be odd")
+        raise ConfigError("config keys 'head.first_kernel' and 'neck.attention_kernel' must be odd")
     width = cfg.head.channels or cfg.neck.channels
     if width % min(cfg.head.gn_groups, width) != 0:
-        raise ConfigError(f"head.gn_groups: {cfg.head.gn_groups} does not divide the head width {width}")
+        raise ConfigError(
+            f"config key 'head.gn_groups' ({cfg.head.gn_groups}) must divide the head width {width}"
+        )
     if not 0.0 < cfg.head.prior_prob < 1.0:
-        raise ConfigError(f"head.prior_prob: must be in (0, 1), got {cfg.head.prior_prob}")
-
-
-def _check_type(value: Any, tp: Any, key: str) -> Any:
-    origin = typing.get_origin(tp)
-    if origin in (types.UnionType, typing.Union):
-        args = typing.get_args(tp)
-        if value is None and type(None) in args:
-            return None
-        inner = [a for a in args if a is not type(None)]
-        return _check_type(value, inner[0], key)
-    if origin is list:
-        if not isinstance(value, list | tuple):
-            raise ConfigError(f"{key}: expected a list, got {value!r}")
-        (item,) = typing.get_args(tp)
-        return [_check_type(v, item, f"{key}[{i}]") for i, v in enumerate(value)]
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{key}: expected true/false, got {value!r}")
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{key}: expected an integer, got {value!r}")
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{key}: expected a number, got {value!r}")
-        return float(value)
-    if tp is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{key}: expected a string, got {value!r}")
-        return value
-    return value
-
-
-def _build(cls: type, data: Mapping[str, Any] | None, prefix: str) -> Any:
-    if data is None:
-        data = {}
-    if not isinstance(data, Mapping):
-        raise ConfigError(f"{prefix.rstrip('.') or 'config'}: expected a mapping, got {data!r}")
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
-    for key in data:
-        if key not in names:
-            raise ConfigError(f"unknown config key {prefix}{key!r}; known keys: {sorted(names)}")
-    kwargs: dict[str, Any] = {}
-    for key, value in data.items():
-        tp = hints[key]
-        if dataclasses.is_dataclass(tp):
-            kwargs[key] = _build(tp, value, f"{prefix}{key}.")  # type: ignore[arg-type]
-        else:
-            kwargs[key] = _check_type(value, tp, f"{prefix}{key}")
-    return cls(**kwargs)
-
-
-def _deep_update(base: dict[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
-    out = copy.deepcopy(base)
-    for key, value in over.items():
-        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
-            out[key] = _deep_update(dict(out[key]), value)
-        else:
-            out[key] = copy.deepcopy(value)
-    return out
+        raise ConfigError(f"config key 'head.prior_prob' must be in (0, 1), got {cfg.head.prior_prob}")
 
 
 def available_configs() -> list[str]:
@@ -421,13 +371,7 @@ def read_config_dict(name_or_path: str | Path) -> dict[str, Any]:
                 f"config: no shipped model config {str(name_or_path)!r}; available: {available_configs()}"
             )
         text, where = res.read_text(encoding="utf-8"), str(res)
-    try:
-        data = yaml.safe_load(text) or {}
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"config: {where}: invalid YAML: {exc}") from exc
-    if not isinstance(data, dict):
-        raise ConfigError(f"config: {where}: expected a mapping at the top level")
-    return data
+    return read_yaml(text, where, "a model config")
 
 
 def load_config(
@@ -439,7 +383,7 @@ def load_config(
     mapping, deep-merges ``overrides`` and applies ``ablations`` (row names)."""
     data = dict(name_or_path) if isinstance(name_or_path, Mapping) else read_config_dict(name_or_path)
     if overrides:
-        data = _deep_update(data, overrides)
+        data = deep_update(data, overrides)
     if ablations:
         data["ablations"] = list(data.get("ablations", [])) + [a for a in ablations]
     return ModelConfig.from_dict(data)

@@ -16,7 +16,8 @@ The network input size, the class list (``objects``) and the positive-sample str
 (``assigner``) belong to the model config (:mod:`sempose.model.config`), so they are set once,
 e.g. ``--set model_overrides.objects=[1,5,6]``.
 
-Every key is checked: an unknown key raises :class:`sempose.errors.ConfigError` naming its dotted
+Every key is checked by the package's one loader (:mod:`sempose.config_loader`, the same rules as
+the model config): an unknown key raises :class:`sempose.errors.ConfigError` naming its dotted
 path (``data.augment.colr``), a badly typed value names the key and the expected type.
 :func:`config_to_dict` gives the JSON-serialisable dict stored in checkpoints, and
 :func:`config_from_dict` reads it back (with the same checks).
@@ -27,15 +28,12 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import types
-import typing
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
+from sempose.config_loader import apply_overrides, build, read_yaml
 from sempose.errors import ConfigError
 
 
@@ -125,7 +123,7 @@ class DataConfig:
 
 @dataclass
 class OptimConfig:
-    """AdamW + OneCycle (DESIGN §7)."""
+    """AdamW + OneCycle (see :mod:`sempose.train.trainer` for the schedule)."""
 
     lr: float = 4.0e-4  # OneCycle peak
     betas: list[float] = field(default_factory=lambda: [0.9, 0.999])
@@ -166,96 +164,14 @@ class TrainConfig:
 
 
 # --------------------------------------------------------------------------------------------
-# dict <-> dataclass with strict key and type checks
-
-
-def _type_name(tp: Any) -> str:
-    return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
-
-
-def _coerce(value: Any, tp: Any, key: str) -> Any:
-    """Converts ``value`` to the annotated type ``tp`` or raises ConfigError naming ``key``."""
-    origin = typing.get_origin(tp)
-    if origin in (typing.Union, types.UnionType):
-        args = typing.get_args(tp)
-        if value is None:
-            if type(None) in args:
-                return None
-            raise ConfigError(f"config key '{key}' must not be null")
-        errors = []
-        for a in args:
-            if a is type(None):
-                continue
-            try:
-                return _coerce(value, a, key)
-            except ConfigError as exc:
-                errors.append(str(exc))
-        raise ConfigError(errors[0] if len(errors) == 1 else f"config key '{key}': bad value {value!r}")
-    if dataclasses.is_dataclass(tp):
-        if isinstance(tp, type) and isinstance(value, tp):
-            return value
-        if not isinstance(value, Mapping):
-            raise ConfigError(f"config key '{key}' must be a mapping, got {value!r}")
-        return _from_mapping(tp, value, key)
-    if origin is list:
-        (item_tp,) = typing.get_args(tp) or (Any,)
-        if isinstance(value, tuple):
-            value = list(value)
-        if not isinstance(value, list):
-            raise ConfigError(f"config key '{key}' must be a list, got {value!r}")
-        return [_coerce(v, item_tp, f"{key}[{i}]") for i, v in enumerate(value)]
-    if origin is dict:
-        if not isinstance(value, Mapping):
-            raise ConfigError(f"config key '{key}' must be a mapping, got {value!r}")
-        return dict(value)
-    if tp is Any:
-        return value
-    if tp is bool:
-        if isinstance(value, bool):
-            return value
-        raise ConfigError(f"config key '{key}' must be true or false, got {value!r}")
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            if isinstance(value, float) and value.is_integer():
-                return int(value)
-            raise ConfigError(f"config key '{key}' must be an integer, got {value!r}")
-        return value
-    if tp is float:
-        if isinstance(value, str):  # YAML 1.1 reads "1e-3" (no dot) as a string
-            try:
-                return float(value)
-            except ValueError:
-                pass
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"config key '{key}' must be a number, got {value!r}")
-        return float(value)
-    if tp is str:
-        if not isinstance(value, str):
-            if isinstance(value, int | float) and not isinstance(value, bool):
-                return str(value)
-            raise ConfigError(f"config key '{key}' must be a string, got {value!r}")
-        return value
-    raise ConfigError(f"config key '{key}': unsupported type {_type_name(tp)}")
-
-
-def _from_mapping(cls: Any, data: Mapping[str, Any], prefix: str = "") -> Any:
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
-    kwargs = {}
-    for k, v in data.items():
-        key = f"{prefix}.{k}" if prefix else str(k)
-        if k not in names:
-            close = ", ".join(sorted(names))
-            raise ConfigError(f"unknown config key '{key}' (valid keys here: {close})")
-        kwargs[k] = _coerce(v, hints[k], key)
-    return cls(**kwargs)
+# dict <-> dataclass: the package's one loader (sempose.config_loader)
 
 
 def config_from_dict(data: Mapping[str, Any]) -> TrainConfig:
     """Builds a :class:`TrainConfig` from a (YAML/JSON) mapping; unknown keys raise ConfigError."""
     if not isinstance(data, Mapping):
         raise ConfigError(f"a training config must be a mapping, got {type(data).__name__}")
-    cfg = _from_mapping(TrainConfig, data)
+    cfg = build(TrainConfig, data)
     validate(cfg)
     return cfg
 
@@ -265,53 +181,6 @@ def config_to_dict(cfg: TrainConfig) -> dict[str, Any]:
     d = dataclasses.asdict(cfg)
     json.dumps(d)  # raises TypeError early if something is not serialisable
     return d
-
-
-def _parse_value(text: str) -> Any:
-    """``--set`` values are YAML scalars/lists: ``1e-3``, ``true``, ``null``, ``[480, 640]``."""
-    try:
-        return yaml.safe_load(text) if text != "" else ""
-    except yaml.YAMLError:
-        return text
-
-
-def apply_overrides(data: dict[str, Any], overrides: Iterable[str]) -> dict[str, Any]:
-    """Applies ``key.sub=value`` strings to a nested dict (in place, also returned).
-
-    Keys are checked later by :func:`config_from_dict`; a path through a non-mapping is an error.
-    List items are addressed by index: ``data.train.0.ratio=0.3``."""
-    for item in overrides:
-        if "=" not in item:
-            raise ConfigError(f"--set expects key=value, got '{item}'")
-        key, _, text = item.partition("=")
-        key = key.strip()
-        if not key:
-            raise ConfigError(f"--set expects key=value, got '{item}'")
-        parts = key.split(".")
-        node: Any = data
-        for i, p in enumerate(parts[:-1]):
-            where = ".".join(parts[: i + 1])
-            if isinstance(node, list):
-                if not p.isdigit() or int(p) >= len(node):
-                    raise ConfigError(f"--set {key}: '{where}' is not a valid list index")
-                node = node[int(p)]
-            elif isinstance(node, dict):
-                if node.get(p) is None:
-                    node[p] = {}
-                node = node[p]
-            else:
-                raise ConfigError(f"--set {key}: '{'.'.join(parts[:i])}' is not a mapping")
-        last = parts[-1]
-        value = _parse_value(text)
-        if isinstance(node, list):
-            if not last.isdigit() or int(last) >= len(node):
-                raise ConfigError(f"--set {key}: '{last}' is not a valid list index")
-            node[int(last)] = value
-        elif isinstance(node, dict):
-            node[last] = value
-        else:
-            raise ConfigError(f"--set {key}: parent is not a mapping")
-    return data
 
 
 def load_config(path: str | Path | None = None, overrides: Iterable[str] = ()) -> TrainConfig:
@@ -324,17 +193,7 @@ def load_config(path: str | Path | None = None, overrides: Iterable[str] = ()) -
         p = Path(path)
         if not p.is_file():
             raise ConfigError(f"config file not found: {p}")
-        try:
-            loaded = yaml.safe_load(p.read_text())
-        except yaml.YAMLError as exc:
-            mark = getattr(exc, "problem_mark", None)
-            line = f" line {mark.line + 1}" if mark is not None else ""
-            raise ConfigError(f"{p}{line}: invalid YAML: {exc}") from exc
-        if loaded is None:
-            loaded = {}
-        if not isinstance(loaded, dict):
-            raise ConfigError(f"{p}: a training config must be a YAML mapping")
-        data = loaded
+        data = read_yaml(p.read_text(), p, "a training config")
     else:
         data = config_to_dict(TrainConfig())
     apply_overrides(data, overrides)
@@ -452,7 +311,6 @@ __all__ = [
     "SplitSpec",
     "TrainConfig",
     "ValSpec",
-    "apply_overrides",
     "config_from_dict",
     "config_to_dict",
     "held_out_sources",
