@@ -13,8 +13,8 @@ import textwrap
 import pytest
 import torch
 
+from sempose import checkpoint as ckpt_io
 from sempose.errors import DatasetError
-from sempose.train import checkpoint as ckpt_io
 from train_helpers import toy_config, toy_trainer
 
 
@@ -39,7 +39,7 @@ def _orphan_by_kill(folder) -> None:
     code = textwrap.dedent(
         f"""
         import os, signal, torch
-        from sempose.train import checkpoint as ckpt_io
+        from sempose import checkpoint as ckpt_io
         real = torch.save
         def dying_save(obj, f, *a, **k):
             f.write(b"half a checkpoint")

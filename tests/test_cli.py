@@ -176,8 +176,8 @@ def test_unknown_validation_metric_is_a_config_error(capsys) -> None:
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
     """A checkpoint of an untrained tiny network (no training needed to run predict)."""
+    from sempose import checkpoint as ckpt_io
     from sempose.model import build_model
-    from sempose.train import checkpoint as ckpt_io
 
     model = build_model(
         "sempose-r18-cpu", objects=[1, 2, 3], input_size=[64, 48], neck={"channels": 16},

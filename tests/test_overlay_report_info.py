@@ -169,9 +169,9 @@ def test_report_has_facts_references_names_and_tiles(tiny_bop, tmp_path):
 
 @pytest.fixture
 def run_folder(tmp_path, tiny_bop):
+    from sempose import checkpoint as ckpt_io
     from sempose.model import load_config
     from sempose.model.sempose import SEMPoseNet
-    from sempose.train import checkpoint as ckpt_io
 
     info = json.loads((tiny_bop.root / "models" / "models_info.json").read_text())
     info["2"]["name"] = "tube"

@@ -7,7 +7,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from sempose.train import checkpoint as ckpt_io
+from sempose import checkpoint as ckpt_io
 from train_helpers import toy_config, toy_trainer
 
 

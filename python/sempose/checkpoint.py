@@ -1,7 +1,7 @@
 """Checkpoints: atomic writes, safe loads (``torch.load(weights_only=True)``), RNG states.
 
 This module sits below both training (:mod:`sempose.train`, which writes checkpoints) and
-inference (:mod:`sempose.predict`, which reads them); ``sempose.train.checkpoint`` re-exports it.
+inference (:mod:`sempose.predict`, which reads them).
 
 A checkpoint is a plain dict (tensors, numbers, strings, lists, dicts only)::
 

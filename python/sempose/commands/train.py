@@ -1,4 +1,4 @@
-"""``sempose train``: train SEMPose from a YAML config (DESIGN §7).
+"""``sempose train``: train SEMPose from a YAML config (AdamW + OneCycle, AMP, DDP, exact resume).
 
 Examples::
 

@@ -1,4 +1,4 @@
-"""Training (``sempose train``): config (:mod:`~sempose.train.config`), checkpoints
-(:mod:`~sempose.checkpoint`, re-exported as ``sempose.train.checkpoint``), the loop
-(:mod:`~sempose.train.trainer`) and the assembly of the SEMPose run from a config
-(:mod:`~sempose.train.run`)."""
+"""Training (``sempose train``): config (:mod:`~sempose.train.config`), the loop
+(:mod:`~sempose.train.trainer`), its figure (:mod:`~sempose.train.plots`) and the assembly of the
+SEMPose run from a config (:mod:`~sempose.train.run`). Checkpoints are :mod:`sempose.checkpoint`
+(below training and inference); devices, AMP and DDP are :mod:`sempose.device`."""
