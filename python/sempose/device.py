@@ -3,12 +3,13 @@
 This module sits on the bottom floor (it imports only torch and :mod:`sempose.errors`), so the
 trainer, the predictor, the demo and its report all ask the same probes the same question.
 
-- :func:`resolve_device`: ``auto`` | ``cpu`` | ``cuda`` -> a ``torch.device``.
+- :func:`resolve_device`: the training device (``schedule.device``: ``auto`` | ``cpu`` |
+  ``cuda``, one GPU per local rank); :func:`select_device`: the inference device.
 - :func:`cpu_has_native_bf16` / :func:`resolve_amp`: which autocast dtype a run uses.
 - :func:`init_distributed` / :func:`current_dist`: the ``torchrun`` process group (gloo on the
   CPU, NCCL on CUDA) as a :class:`DistInfo`; :func:`convert_sync_batchnorm` and :func:`unwrap`
   for the model under DDP.
-- :func:`device_name`: the GPU's or the CPU's name, for logs and reports.
+- :func:`device_name` / :func:`cpu_model`: the GPU's or the CPU's name, for logs and reports.
 """
 
 from __future__ import annotations
@@ -122,31 +123,46 @@ def unwrap(model: nn.Module) -> nn.Module:
     return model.module if isinstance(model, nn.parallel.DistributedDataParallel) else model
 
 
+def select_device(device: str | torch.device = "auto") -> torch.device:
+    """The inference device: ``auto`` (CUDA when available, else the CPU), or what ``device``
+    names (``cpu``, ``cuda``, ``cuda:1``, a ``torch.device``)."""
+    if isinstance(device, torch.device):
+        return device
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)
+
+
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``, else the platform's processor or machine)."""
+    import platform
+
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine() or "unknown"
+
+
 def device_name(device: torch.device) -> str:
     """The GPU's name (``torch.cuda.get_device_name``) or the CPU's model and torch thread count."""
     if device.type == "cuda":
         return torch.cuda.get_device_name(device)
-    import platform
-
-    model = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{model}, {torch.get_num_threads()} torch threads"
+    return f"{cpu_model()}, {torch.get_num_threads()} torch threads"
 
 
 __all__ = [
     "DistInfo",
     "convert_sync_batchnorm",
     "cpu_has_native_bf16",
+    "cpu_model",
     "current_dist",
     "device_name",
     "init_distributed",
     "resolve_amp",
     "resolve_device",
+    "select_device",
     "unwrap",
 ]

@@ -35,6 +35,7 @@ import numpy as np
 
 from sempose import atomic
 from sempose.data.names import object_names
+from sempose.device import cpu_has_native_bf16, cpu_model
 from sempose.errors import InvalidInputError
 
 #: (metrics key(s), column header, number format): the paper's columns first. A key may be a
@@ -189,43 +190,26 @@ def machine_facts(device: str | None = None) -> dict[str, str]:
     threads`` (logical CPUs this process may use), ``native bf16``
     (AMX or AVX512-BF16, as the trainer probes it: the demo trains in bf16 there, else in fp32)
     and ``device`` (the CUDA device name when one is used, else ``CPU``)."""
-    import platform
-
-    model = ""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    model = model or platform.processor() or platform.machine() or "unknown"
     try:
         n_cpu = len(os.sched_getaffinity(0))
     except (AttributeError, OSError):
         n_cpu = os.cpu_count() or 1
-    facts = {"CPU": model}
+    facts = {"CPU": cpu_model(), "CPU threads": f"{n_cpu} logical CPUs"}
+    flags = ""
     try:
+        flags = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        pass
+    which = [f for f in ("amx_bf16", "avx512_bf16") if f in flags]
+    facts["native bf16"] = (
+        f"yes ({', '.join(which) or 'torch.cpu probe'}): bf16 autocast"
+        if cpu_has_native_bf16()
+        else "no: fp32 (about half the steps of a CPU with AMX / AVX512-BF16)"
+    )
+    if device is None:
         import torch
 
-        from sempose.device import cpu_has_native_bf16
-
-        facts["CPU threads"] = f"{n_cpu} logical CPUs"
-        flags = ""
-        try:
-            flags = Path("/proc/cpuinfo").read_text()
-        except OSError:
-            pass
-        which = [f for f in ("amx_bf16", "avx512_bf16") if f in flags]
-        facts["native bf16"] = (
-            f"yes ({', '.join(which) or 'torch.cpu probe'}): bf16 autocast"
-            if cpu_has_native_bf16()
-            else "no: fp32 (about half the steps of a CPU with AMX / AVX512-BF16)"
-        )
-        if device is None:
-            device = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "CPU"
-    except ImportError:  # pragma: no cover - torch is a dependency
-        facts["CPU threads"] = str(n_cpu)
+        device = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "CPU"
     facts["device"] = device or "CPU"
     return facts
 

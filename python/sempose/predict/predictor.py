@@ -19,6 +19,7 @@ import torch
 from torch import nn
 
 from sempose import checkpoint as ckpt_io
+from sempose.device import select_device
 from sempose.errors import ConfigError, InvalidInputError
 from sempose.geometry import scale_intrinsics
 from sempose.model import build_model
@@ -85,14 +86,8 @@ class SEMPose:
         score_threshold: float | None = None,
         amp: torch.dtype | None = None,
     ):
-        if isinstance(device, str):
-            device = torch.device(
-                "cuda"
-                if (device == "auto" and torch.cuda.is_available())
-                else ("cpu" if device == "auto" else device)
-            )
-        self.device = device
-        self.model = model.to(device).eval()
+        self.device = select_device(device)
+        self.model = model.to(self.device).eval()
         cfg = getattr(model, "cfg", None)
         if cfg is None:
             raise InvalidInputError("model: expected a sempose.model.SEMPoseNet network (with .cfg)")
