@@ -1,13 +1,18 @@
 """Atomic file writes: the one place where SEMPose writes a file through temp + rename.
 
-Every writer of the package (CSV, JSON, PNG, reports, visibility caches, checkpoints, ONNX) goes
-through :func:`write_bytes` / :func:`write_text` or, for writers that need a file object
+Every writer of the package (CSV, JSON, PNG, reports, visibility caches, checkpoints, ONNX, the
+trainer's logs and figures) goes through :func:`write` (``str`` as UTF-8, or ``bytes``; also
+spelled :func:`write_text` / :func:`write_bytes`) or, for writers that need a file object
 (``torch.save``), :func:`open_atomic`::
 
     from sempose import atomic
-    atomic.write_text("out/metrics.json", text)
+    atomic.write("out/metrics.json", text)
     with atomic.open_atomic("runs/x/latest.pt") as f:
         torch.save(state, f)
+
+``fsync=False`` skips the flush to disk for outputs written by the thousand (a dataset's files,
+per-image predictions) that a crash would have the run write again anyway; the rename stays
+atomic.
 
 The data goes to a temporary file ``.<name>.<random>.tmp`` in the target's folder, is flushed
 and (by default) fsynced, gets the permissions a plain ``open(path, "w")`` would give
