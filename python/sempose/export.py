@@ -65,7 +65,7 @@ class _FullGraph(nn.Module):
 
     def __init__(self, model: nn.Module) -> None:
         super().__init__()
-        self.model = model
+        self.model: Any = model  # a SEMPoseNet: postprocess is not nn.Module's
 
     def forward(self, image: Tensor, K: Tensor) -> tuple[Tensor, ...]:
         det = self.model.postprocess(self.model(image), K)[0]
@@ -170,6 +170,7 @@ def export_onnx(
     was_training = model.training
     image = torch.rand(1, 3, height, width, generator=torch.Generator().manual_seed(0))
     graph: nn.Module
+    args: tuple[Tensor, ...]
     if postprocess == "full":
         graph, args = _FullGraph(model), (image, _example_K(width, height))
         input_names, output_names = ["image", "K"], list(FULL_OUTPUTS)
@@ -224,7 +225,7 @@ def export_checkpoint(
     """:func:`export_onnx` of a ``sempose train`` checkpoint (loaded with ``weights_only=True``)."""
     from sempose.predict import SEMPose as Predictor
 
-    net = Predictor.from_checkpoint(checkpoint, device="cpu")
+    net = Predictor.from_checkpoint(Path(checkpoint), device="cpu")
     return export_onnx(net.model, out, postprocess=postprocess, **kwargs)
 
 

@@ -107,7 +107,7 @@ def silhouette_contours(
         return []
     # a margin around the image so that a silhouette cut by the border keeps its outline
     pad = 4
-    mask = np.zeros((h + 2 * pad, w + 2 * pad), np.uint8)
+    mask: np.ndarray = np.zeros((h + 2 * pad, w + 2 * pad), np.uint8)
     uv = np.clip(uv + pad, -1e4, 1e4)
     if model.faces is not None and len(model.faces):
         shift = 3

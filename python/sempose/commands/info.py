@@ -163,7 +163,7 @@ def trained_summary(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"checkpoint {ckpt_path} has no model config")
     model = build_model(mcfg)
     info = summary(model)
-    train_cfg = ck.get("config") if isinstance(ck.get("config"), dict) else {}
+    train_cfg: dict[str, Any] = ck["config"] if isinstance(ck.get("config"), dict) else {}
     obj_ids = [int(o) for o in (ck.get("obj_ids") or info["objects"] or [])]
     sched = train_cfg.get("schedule") or {}
     val = _last_validation(ckpt_path, ck)

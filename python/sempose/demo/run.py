@@ -47,7 +47,7 @@ def run_demo(cfg: DemoConfig | None = None) -> DemoResult:
         seconds[name] = time.time() - ts
         prev = state.get(name)
         # a reused stage keeps the time it took when it was done
-        keep = prev.get("seconds") if info.get("reused") and "seconds" in prev else round(seconds[name], 2)
+        keep = float(prev["seconds"]) if info.get("reused") and "seconds" in prev else round(seconds[name], 2)
         state.set(name, seconds=keep, **{k: v for k, v in info.items() if k not in ("metrics", "base")})
         seconds[name] = float(keep)
         return info

@@ -133,6 +133,9 @@ class ResNetBackbone(nn.Module):
     stages (:func:`resolved_frozen_stages`) get ``requires_grad=False``; with ``frozen_bn``
     every BatchNorm is a ``FrozenBatchNorm2d`` (fixed statistics and affine, no parameters)."""
 
+    mean: Tensor
+    std: Tensor
+
     def __init__(self, cfg: BackboneConfig) -> None:
         super().__init__()
         if cfg.name not in _OUT_CHANNELS:

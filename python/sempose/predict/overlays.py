@@ -29,7 +29,7 @@ def object_color(obj_id: int) -> tuple[int, int, int]:
     if 1 <= obj_id <= len(tab20):
         return tab20[obj_id - 1]
     hue = int((obj_id * 0.618033988749895 % 1.0) * 179)
-    bgr = cv2.cvtColor(np.uint8([[[hue, 200, 230]]]), cv2.COLOR_HSV2BGR)[0, 0]
+    bgr = cv2.cvtColor(np.array([[[hue, 200, 230]]], np.uint8), cv2.COLOR_HSV2BGR)[0, 0]
     return int(bgr[2]), int(bgr[1]), int(bgr[0])
 
 

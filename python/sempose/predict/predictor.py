@@ -87,7 +87,8 @@ class SEMPose:
         amp: torch.dtype | None = None,
     ):
         self.device = select_device(device)
-        self.model = model.to(self.device).eval()
+        # Any: a SEMPoseNet, whose postprocess and cfg nn.Module's type does not know
+        self.model: Any = model.to(self.device).eval()
         cfg = getattr(model, "cfg", None)
         if cfg is None:
             raise InvalidInputError("model: expected a sempose.model.SEMPoseNet network (with .cfg)")

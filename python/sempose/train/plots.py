@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import io
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -11,7 +11,7 @@ from sempose import atomic
 
 
 def plot_curves(
-    history: list[Mapping[str, Any]], path: Path, val_key: str = "add_or_adds_recall_0.1d"
+    history: Sequence[Mapping[str, Any]], path: Path, val_key: str = "add_or_adds_recall_0.1d"
 ) -> None:
     """Train loss (log scale) and the validation metric against steps, written atomically."""
     train = [(r["step"], r["loss"]) for r in history if r.get("kind") == "train" and "loss" in r]

@@ -88,7 +88,7 @@ class Validator:
         t0 = time.time()
         device = next(model.parameters()).device
         net = SEMPose(model, device=device, score_threshold=self.score_threshold)
-        records = []
+        records: list[dict[str, Any]] = []
         for it, _rgb, _K, dets, dt in predict_items(
             net, split_items(self.split, self.image_ids), self.batch_size, progress=False
         ):
@@ -300,9 +300,9 @@ def describe(cfg: TrainConfig, world_size: int | None = None) -> list[str]:
         lines.append(f"pretrained weights: {b.weights} (local file, {state})")
     else:
         try:
-            url, where = hub_weight_file(b.name, b.weights)
-            state = "in the cache" if where.is_file() else f"not cached: downloaded on first use from {url}"
-            lines.append(f"pretrained weights: torchvision {b.name} {b.weights} -> {where} ({state})")
+            url, cached = hub_weight_file(b.name, b.weights)
+            state = "in the cache" if cached.is_file() else f"not cached: downloaded on first use from {url}"
+            lines.append(f"pretrained weights: torchvision {b.name} {b.weights} -> {cached} ({state})")
         except ConfigError as exc:
             lines.append(f"pretrained weights: {exc}")
     norm = "FrozenBatchNorm2d (frozen BN)" if b.norm == "frozen_bn" else "BatchNorm2d (trainable)"

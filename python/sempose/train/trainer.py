@@ -37,7 +37,7 @@ import math
 import signal
 import sys
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Generator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -104,7 +104,8 @@ def sempose_step(model: nn.Module, batch: Mapping[str, Any], device: torch.devic
     outputs = model(images)
     with torch.autocast(device_type=device.type, enabled=False):
         outputs = {k: (v.float() if torch.is_floating_point(v) else v) for k, v in outputs.items()}
-        return dict(unwrap(model).compute_loss(outputs, targets, K))
+        net: Any = unwrap(model)  # the SEMPose network (compute_loss is not nn.Module's)
+        return dict(net.compute_loss(outputs, targets, K))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -421,7 +422,7 @@ class Trainer:
             prefetch_factor=2 if nw > 0 else None,
         )
 
-    def _batches(self) -> Iterator[Any]:
+    def _batches(self) -> Generator[Any, None, None]:
         """Batches from the current position (epoch, batch_in_epoch) on, forever."""
         loader = self._loader()
         bs = self.cfg.schedule.batch_size
