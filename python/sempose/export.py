@@ -20,7 +20,7 @@ Two graphs can be exported (``postprocess=``):
   ======== ============================ ==================================================
 
 - ``"none"``: the network only (dynamic batch ``B``): ``image (B, 3, H, W)`` → the raw head
-  tensors of :meth:`sempose.model.SEMPose.forward`: ``cls_logits (B, P, C)``,
+  tensors of :meth:`sempose.model.SEMPoseNet.forward`: ``cls_logits (B, P, C)``,
   ``bbox_regression (B, P, 4)``, ``rotation (B, P, 6|4)``, ``translation (B, P, 3)``
   (anchors and strides are constants of the input size; :func:`sempose.model.make_anchors`).
   With ``coder.rotation_frame: allocentric`` (in ``sempose.model_config``) the rotation code is
@@ -65,7 +65,7 @@ class _FullGraph(nn.Module):
 
     def __init__(self, model: nn.Module) -> None:
         super().__init__()
-        self.model = model
+        self.model: Any = model  # a SEMPoseNet: postprocess is not nn.Module's
 
     def forward(self, image: Tensor, K: Tensor) -> tuple[Tensor, ...]:
         det = self.model.postprocess(self.model(image), K)[0]
@@ -142,10 +142,6 @@ def _example_K(width: int, height: int) -> Tensor:
     return torch.tensor([[[f, 0.0, width / 2.0], [0.0, f, height / 2.0], [0.0, 0.0, 1.0]]])
 
 
-def _write_atomic_bytes(path: Path, data: bytes) -> None:
-    atomic.write_bytes(path, data)
-
-
 def export_onnx(
     model: nn.Module,
     out: str | os.PathLike[str],
@@ -153,7 +149,7 @@ def export_onnx(
     opset: int = OPSET,
     check: bool = True,
 ) -> Path:
-    """Exports a :class:`sempose.model.SEMPose` to ONNX (atomic write); returns the path.
+    """Exports a :class:`sempose.model.SEMPoseNet` to ONNX (atomic write); returns the path.
 
     Args:
         model: the network (put in eval mode here; its ``cfg.input_size`` fixes H and W).
@@ -169,11 +165,12 @@ def export_onnx(
         raise InvalidInputError(f"postprocess: expected one of {POSTPROCESS_MODES}, got {postprocess!r}")
     cfg = getattr(model, "cfg", None)
     if cfg is None:
-        raise InvalidInputError("model: expected a sempose.model.SEMPose network (with .cfg)")
+        raise InvalidInputError("model: expected a sempose.model.SEMPoseNet network (with .cfg)")
     width, height = (int(v) for v in cfg.input_size)
     was_training = model.training
     image = torch.rand(1, 3, height, width, generator=torch.Generator().manual_seed(0))
     graph: nn.Module
+    args: tuple[Tensor, ...]
     if postprocess == "full":
         graph, args = _FullGraph(model), (image, _example_K(width, height))
         input_names, output_names = ["image", "K"], list(FULL_OUTPUTS)
@@ -218,7 +215,7 @@ def export_onnx(
     proto.producer_name = "sempose"
     if check:
         onnx.checker.check_model(proto)
-    _write_atomic_bytes(out, proto.SerializeToString())
+    atomic.write(out, proto.SerializeToString())
     return out
 
 
@@ -228,7 +225,7 @@ def export_checkpoint(
     """:func:`export_onnx` of a ``sempose train`` checkpoint (loaded with ``weights_only=True``)."""
     from sempose.predict import SEMPose as Predictor
 
-    net = Predictor.from_checkpoint(checkpoint, device="cpu")
+    net = Predictor.from_checkpoint(Path(checkpoint), device="cpu")
     return export_onnx(net.model, out, postprocess=postprocess, **kwargs)
 
 
@@ -260,10 +257,10 @@ class OnnxSEMPose:
         import cv2
 
         from sempose.geometry import scale_intrinsics
-        from sempose.predict import Detection, _check_image, _check_K
+        from sempose.predict.predictor import Detection, check_image, check_K
 
-        image = _check_image(image)
-        K = _check_K(K)
+        image = check_image(image)
+        K = check_K(K)
         h, w = image.shape[:2]
         if (h, w) != (self.height, self.width):
             interp = cv2.INTER_AREA if self.width < w else cv2.INTER_LINEAR

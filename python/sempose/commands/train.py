@@ -1,4 +1,4 @@
-"""``sempose train``: train SEMPose from a YAML config (DESIGN §7).
+"""``sempose train``: train SEMPose from a YAML config (AdamW + OneCycle, AMP, DDP, exact resume).
 
 Examples::
 
@@ -110,8 +110,8 @@ def run(args: argparse.Namespace) -> int:
         check_new_run(args.out, args.overwrite)
     import torch.distributed as dist
 
+    from sempose.device import init_distributed
     from sempose.train.run import build_trainer
-    from sempose.train.trainer import init_distributed
 
     info = init_distributed(cfg.schedule.device)
     try:

@@ -11,8 +11,7 @@ from typing import Any
 
 from sempose.demo.config import DEMO_HEIGHT, DEMO_WIDTH, DemoConfig, DemoResult, object_ids
 from sempose.demo.planning import read_jsonl
-from sempose.demo.stages import State, evaluate, make_data, predict, train
-from sempose.report import (
+from sempose.demo.report import (
     DEMO_REFERENCE,
     DEMO_TARGETS,
     PAPER_REFERENCE,
@@ -21,7 +20,8 @@ from sempose.report import (
     target_checks,
     text_table,
 )
-from sempose.report import write_report as write_run_report
+from sempose.demo.report import write_report as write_run_report
+from sempose.demo.stages import State, evaluate, make_data, predict, train
 
 
 def _fmt_s(s: float | None) -> str:
@@ -47,7 +47,7 @@ def run_demo(cfg: DemoConfig | None = None) -> DemoResult:
         seconds[name] = time.time() - ts
         prev = state.get(name)
         # a reused stage keeps the time it took when it was done
-        keep = prev.get("seconds") if info.get("reused") and "seconds" in prev else round(seconds[name], 2)
+        keep = float(prev["seconds"]) if info.get("reused") and "seconds" in prev else round(seconds[name], 2)
         state.set(name, seconds=keep, **{k: v for k, v in info.items() if k not in ("metrics", "base")})
         seconds[name] = float(keep)
         return info
