@@ -20,7 +20,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "python" / "sempose"
 #: ``sempose`` stands for the package's ``__init__`` alone.
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("floor", ("sempose", "sempose._geom", "sempose.errors", "sempose.atomic", "sempose.device",
-               "sempose.config_loader")),
+               "sempose.config_loader", "sempose.outputs")),
     ("geometry", ("sempose.geometry", "sempose.geometry_torch", "sempose.metrics", "sempose.render")),
     ("labels, data", ("sempose.labels", "sempose.data")),
     ("model", ("sempose.model", "sempose.checkpoint")),

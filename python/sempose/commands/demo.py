@@ -31,15 +31,40 @@ from sempose.commands._args import (
     positive_int,
 )
 
+#: Smallest ``--minutes``: below it the timing probe and the evaluation alone take the budget.
+MIN_MINUTES = 2.0
+
+#: What the demo writes at the top of ``--out``.
+DEMO_OUTPUTS = (
+    "data", "train", "train_probe", "predict", "eval", "report_overlays", "report.md", "report.html",
+    "demo_state.json",
+)  # fmt: skip
+
+
+def minutes(text: str) -> float:
+    """A time budget of at least :data:`MIN_MINUTES`."""
+    x = positive_float(text)
+    if x < MIN_MINUTES:
+        raise argparse.ArgumentTypeError(
+            f"expected at least {MIN_MINUTES:g} minutes (data, timing probe, prediction and evaluation "
+            f"need them before any training), got {text!r}"
+        )
+    return x
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from sempose.demo import DEMO_OBJECTS, DemoConfig
 
     d = DemoConfig()
-    parser.add_argument(
-        "--minutes", type=positive_float, default=d.minutes, help="time budget of the whole run"
-    )
+    parser.add_argument("--minutes", type=minutes, default=d.minutes, help="time budget of the whole run")
     parser.add_argument("--out", type=output_path, default=Path(str(d.out)), help="output folder")
+    parser.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="start anew in a non-empty --out: the files an earlier sempose demo wrote there are deleted, "
+        "other files stay; without it an --out the demo did not write is refused (a rerun into the "
+        "demo's own --out reuses its finished stages)",
+    )
     parser.add_argument(
         "--dataset-root", type=output_path, default=None, help="dataset folder (default: <out>/data)"
     )
@@ -93,6 +118,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from sempose.demo import DemoConfig, run_demo
+    from sempose.outputs import claim
 
     cfg = DemoConfig(
         out=args.out,
@@ -112,7 +138,9 @@ def run(args: argparse.Namespace) -> int:
         retrain=args.retrain,
         progress=not args.no_progress,
     )
-    res = run_demo(cfg)
+    with claim(args.out, "demo", overwrite=args.overwrite, reuse=not args.overwrite, names=DEMO_OUTPUTS,
+               legacy=("demo_state.json",)):  # fmt: skip
+        res = run_demo(cfg)
     print()
     print(f"SEMPose demo: held-out test split, {res.metrics['counts']['targets']} targets")
     print(res.table)

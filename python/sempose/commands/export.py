@@ -43,6 +43,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--out", required=True, type=output_path, help="the .onnx file to write")
     parser.add_argument(
+        "--overwrite", action="store_true", help="replace an existing --out file (never an input)"
+    )
+    parser.add_argument(
         "--postprocess",
         choices=POSTPROCESS_MODES,
         default="full",
@@ -85,8 +88,10 @@ def _verify(model: object, path: Path, postprocess: str) -> float:
 
 def run(args: argparse.Namespace) -> int:
     from sempose.export import export_onnx
+    from sempose.outputs import check_output_file
     from sempose.predict import SEMPose
 
+    check_output_file(args.out, args.overwrite, [("--checkpoint", args.checkpoint)])
     net = SEMPose.from_checkpoint(args.checkpoint, device="cpu")
     path = export_onnx(net.model, args.out, postprocess=args.postprocess, opset=args.opset)
     size_mb = path.stat().st_size / 2**20

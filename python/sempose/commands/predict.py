@@ -28,6 +28,7 @@ from sempose.commands._args import (
     unit_float,
 )
 from sempose.errors import InvalidInputError
+from sempose.outputs import claim
 
 #: ``--score-threshold`` default: the demo's checkpoints keep detections down to 0.01 (for the BOP
 #: matching of an under-confident network), which writes ~100 detections per image; 0.1 keeps the
@@ -52,6 +53,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="models folder (models_info.json, obj_*.ply) for overlays with --images",
     )
     parser.add_argument("--out", type=output_path, required=True, help="output folder")
+    parser.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="write into a non-empty --out: the files an earlier sempose predict wrote there are "
+        "deleted first, other files stay; without it such an --out is refused",
+    )
     parser.add_argument("--batch-size", type=positive_int, default=8, help="images per network call")
     parser.add_argument("--device", type=device_name, default="auto", help="auto | cpu | cuda | cuda:N | mps")
     parser.add_argument(
@@ -149,17 +156,23 @@ def run(args: argparse.Namespace) -> int:
     if not items:
         raise InvalidInputError(f"--split {args.split}: {args.dataset_root} has no images in that split")
     points, info = _models(model_root, args.overlay_points, net.objects, models_dir)
-    summary = run_prediction(
-        net,
-        items,
-        args.out,
-        csv_name,
-        batch_size=args.batch_size,
-        overlays=not args.no_overlays,
-        model_points=points,
-        models_info=info,
-        progress=not args.no_progress,
-    )
+    inputs = [("--checkpoint", args.checkpoint), ("--camera", args.camera), ("--models", args.models)]
+    if args.images is None:
+        inputs.append(("--split", ds.split(args.split).path))
+    with claim(
+        args.out, "predict", overwrite=args.overwrite, names=(csv_name, "json", "overlays"), inputs=inputs
+    ):
+        summary = run_prediction(
+            net,
+            items,
+            args.out,
+            csv_name,
+            batch_size=args.batch_size,
+            overlays=not args.no_overlays,
+            model_points=points,
+            models_info=info,
+            progress=not args.no_progress,
+        )
     print(
         f"sempose predict: {summary['images']} images, {summary['detections']} detections, "
         f"{1000 * summary['mean_time_s']:.1f} ms/image; results {summary['csv']}"

@@ -9,16 +9,14 @@ Examples::
 
 Writes camera.json, models/ (obj_*.ply, models_info.json), test_targets_bop19.json and the
 split folders (BOP layout) under --out. An existing, non-empty --out is refused unless
---overwrite is given, which deletes the old dataset first (no stale scene or model remains).
+--overwrite is given, which deletes the files an earlier ``sempose synth`` wrote there (and only
+those: see :mod:`sempose.outputs`).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import re
-import shutil
-from collections.abc import Sequence
 from pathlib import Path
 
 from sempose.commands._args import (
@@ -35,14 +33,15 @@ from sempose.commands._args import (
     unit_float,
 )
 from sempose.errors import InvalidInputError
+from sempose.outputs import claim
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, type=output_path, help="dataset root folder to write")
     parser.add_argument(
         "--overwrite", action="store_true",
-        help="replace the dataset in an existing, non-empty --out (its splits, models, camera.json, "
-        "targets and caches are deleted first); without it such an --out is refused",
+        help="replace the dataset an earlier sempose synth wrote in a non-empty --out (the files it "
+        "wrote are deleted first, other files stay); without it such an --out is refused",
     )  # fmt: skip
     parser.add_argument("--train-images", type=nonneg_int, default=200, help="images of the train split")
     parser.add_argument("--test-images", type=nonneg_int, default=50, help="images of the test split")
@@ -115,33 +114,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 #: What ``sempose synth`` writes at the top of a dataset root (besides the split folders).
 DATASET_ENTRIES = ("camera.json", "models", "test_targets_bop19.json", "cache", "demo_synth.json")
-
-
-def _is_split_dir(path: Path) -> bool:
-    """A BOP split folder: holds a 6-digit scene folder with a scene_gt.json or scene_camera.json."""
-    if not path.is_dir() or path.is_symlink():
-        return False
-    for scene in path.iterdir():
-        if scene.is_dir() and re.fullmatch(r"\d{6}", scene.name):
-            if (scene / "scene_gt.json").is_file() or (scene / "scene_camera.json").is_file():
-                return True
-            if (scene / "rgb").is_dir():
-                return True
-    return False
-
-
-def clear_dataset(root: Path, splits: Sequence[str]) -> list[Path]:
-    """Deletes what a dataset under ``root`` consists of (:data:`DATASET_ENTRIES`, the ``splits``
-    and every other BOP split folder); other files stay. Returns the deleted paths."""
-    gone = []
-    for entry in sorted(root.iterdir()):
-        if entry.name in DATASET_ENTRIES or entry.name in splits or _is_split_dir(entry):
-            if entry.is_dir() and not entry.is_symlink():
-                shutil.rmtree(entry)
-            else:
-                entry.unlink()
-            gone.append(entry)
-    return gone
+#: Folder names a split may not take: the dataset's other entries and BOP's model folders.
+RESERVED_NAMES = (*DATASET_ENTRIES, "models_eval", "models_cad", "models_fine")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -154,6 +128,12 @@ def run(args: argparse.Namespace) -> int:
     lo, hi = args.objects_per_image
     if args.train_split == args.test_split:
         raise InvalidInputError(f"--train-split and --test-split: both are {args.train_split!r}")
+    for opt, name in (("--train-split", args.train_split), ("--test-split", args.test_split)):
+        if name in RESERVED_NAMES or name.startswith("."):
+            raise InvalidInputError(
+                f"{opt} {name}: the name of a dataset entry ({', '.join(RESERVED_NAMES)}); "
+                "choose another split name"
+            )
     scene = SceneConfig(
         min_objects=lo,
         max_objects=hi,
@@ -180,17 +160,24 @@ def run(args: argparse.Namespace) -> int:
         scene=scene,
     )
     out = Path(args.out)
-    if out.is_dir() and any(out.iterdir()):
-        if not args.overwrite:
-            raise InvalidInputError(
-                f"--out {out}: exists and is not empty; pass --overwrite to replace the dataset "
-                "there, or choose another folder"
-            )
-        cfg.check()  # bad settings fail before anything is deleted
-        if args.backgrounds:
-            list_backgrounds(args.backgrounds)
-        clear_dataset(out, (args.train_split, args.test_split))
-    s = generate(out, cfg, progress=not args.no_progress)
+    cfg.check()  # bad settings fail before anything is deleted
+    if args.backgrounds:
+        list_backgrounds(args.backgrounds)
+    with claim(
+        out,
+        "synth",
+        overwrite=args.overwrite,
+        names=(*DATASET_ENTRIES, args.train_split, args.test_split),
+        inputs=[("--backgrounds", args.backgrounds)],
+        hint=" (the dataset an earlier sempose synth wrote there)",
+    ):
+        s = generate(out, cfg, progress=not args.no_progress)
+    if sum(s.images.values()) and not sum(s.gts.values()):
+        raise InvalidInputError(
+            f"--depth {cfg.scene.min_depth:g}-{cfg.scene.max_depth:g}: no object could be placed in any "
+            f"image, the dataset in {s.root} has no ground truth; choose distances beyond the objects' "
+            "size (default: 400-1600 mm)"
+        )
     total = sum(s.images.values())
     print(
         f"wrote {total} images ({', '.join(f'{k}: {v}' for k, v in s.images.items())}), "

@@ -33,6 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--out", required=True, type=Path, help="targets JSON to write")
     parser.add_argument(
+        "--overwrite", action="store_true", help="replace an existing --out file (never an input)"
+    )
+    parser.add_argument(
         "--visib-gt-min",
         type=float,
         default=_POSECNN_VISIB,
@@ -46,14 +49,14 @@ def run(args: argparse.Namespace) -> int:
     from sempose.data.bop import BopDataset
     from sempose.errors import InvalidInputError
     from sempose.evaluation.targets import read_image_list, targets_from_images
+    from sempose.outputs import check_output_file
 
     if not 0.0 <= args.visib_gt_min <= 1.0:
         raise InvalidInputError(f"--visib-gt-min: must be in [0, 1], got {args.visib_gt_min}")
     split = BopDataset(args.dataset_root).split(args.split)
+    check_output_file(args.out, args.overwrite, [("--images", args.images), ("--split", split.path)])
     images = read_image_list(args.images)
     targets = targets_from_images(split, images, args.visib_gt_min, source=str(args.images))
-    if args.out.is_dir():
-        raise InvalidInputError(f"--out: {args.out} is a folder, expected a .json file path")
     atomic.write_text(args.out, json.dumps(targets, indent=0) + "\n", fsync=False)
     n_img = len({(t["scene_id"], t["im_id"]) for t in targets})
     n_inst = sum(t["inst_count"] for t in targets)

@@ -18,13 +18,14 @@ An ``--out`` that holds a run already is refused unless ``--resume`` continues i
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
-import shutil
 from pathlib import Path
 
 from sempose.commands._args import output_path
 from sempose.errors import InvalidInputError
+from sempose.outputs import claim
 
 #: What a run writes into ``--out``: a folder holding any of them holds a run.
 RUN_OUTPUTS = ("latest.pt", "best.pt", "metrics.jsonl", "config.json", "loss_curve.png", "tb")
@@ -69,26 +70,41 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def check_new_run(out: Path, overwrite: bool) -> None:
-    """Refuses a new run in an ``out`` that holds one (:data:`RUN_OUTPUTS`) unless ``overwrite``,
-    which deletes those outputs (on rank 0 only under torchrun)."""
-    if out.exists() and not out.is_dir():
-        raise InvalidInputError(f"--out {out}: exists and is not a folder")
-    found = [n for n in RUN_OUTPUTS if (out / n).exists()]
-    if not found:
+#: Config keys a resumed run may change (where and how fast it runs, how often it logs); every
+#: other key must be the checkpoint's, so that a resume continues the same training.
+RESUME_MAY_CHANGE = (
+    "schedule.device", "schedule.threads", "schedule.log_every", "schedule.val_every",
+    "schedule.ckpt_every", "schedule.time_limit_min", "data.num_workers", "data.loader_timeout_s",
+)  # fmt: skip
+
+
+def check_resume_config(path: Path, current: dict) -> None:
+    """Refuses to resume ``path`` with a config that differs from the checkpoint's in a key not in
+    :data:`RESUME_MAY_CHANGE` (another config file, another ``data.root``): ConfigError names it."""
+    from sempose import checkpoint
+    from sempose.errors import ConfigError
+
+    saved = checkpoint.load(path).get("config")
+    if not isinstance(saved, dict):
         return
-    if not overwrite:
-        raise InvalidInputError(
-            f"--out {out} holds a run already ({', '.join(found)}); pass --resume to continue it, "
-            "--overwrite to start anew there, or choose another folder"
-        )
-    if os.environ.get("RANK", "0") == "0":
-        for name in found:
-            path = out / name
-            if path.is_dir() and not path.is_symlink():
-                shutil.rmtree(path, ignore_errors=True)
-            else:
-                path.unlink(missing_ok=True)
+
+    def strip(d: dict) -> dict:
+        d = json.loads(json.dumps(d))
+        for dotted in RESUME_MAY_CHANGE:
+            *parents, leaf = dotted.split(".")
+            node = d
+            for part in parents:
+                node = node.get(part, {}) if isinstance(node, dict) else {}
+            if isinstance(node, dict):
+                node.pop(leaf, None)
+        return d
+
+    try:
+        checkpoint.check_same_config(strip(saved), strip(current), "training config", path)
+    except ConfigError as exc:
+        raise ConfigError(
+            f"--resume: {exc}; resume with the run's own config ({path.parent / 'config.json'})"
+        ) from None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -106,13 +122,33 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if args.resume is not None and args.overwrite:
         raise InvalidInputError("--resume and --overwrite: give one of them")
-    if args.resume is None:
-        check_new_run(args.out, args.overwrite)
+    if args.resume is not None:
+        ckpt = args.out / "latest.pt" if args.resume == "latest" else Path(args.resume)
+        if ckpt.is_file():
+            check_resume_config(ckpt, config_to_dict(cfg))
     import torch.distributed as dist
 
     from sempose.device import init_distributed
     from sempose.train.run import build_trainer
 
+    # rank 0 holds --out for the whole run (the other ranks of a torchrun write through it)
+    held = contextlib.ExitStack()
+    if os.environ.get("RANK", "0") == "0":
+        inputs = [("--config", args.config)]
+        if args.resume not in (None, "latest"):
+            inputs.append(("--resume", args.resume))
+        held.enter_context(
+            claim(
+                args.out,
+                "train",
+                overwrite=args.overwrite,
+                reuse=args.resume is not None,
+                names=RUN_OUTPUTS,
+                legacy=("latest.pt",),
+                inputs=inputs,
+                hint=" (its checkpoints and logs), --resume to continue it",
+            )
+        )
     info = init_distributed(cfg.schedule.device)
     try:
         trainer = build_trainer(cfg, args.out, progress=not args.no_progress)
@@ -123,6 +159,7 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if info.enabled and dist.is_initialized():
             dist.destroy_process_group()
+        held.close()
     if info.is_main:
         best = (
             f", best {cfg.data.val.metric} = {result.best_metric:.2f}"

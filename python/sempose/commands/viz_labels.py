@@ -27,6 +27,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--image", required=True, help="SCENE/IM, e.g. 1/0 or 000001/000000")
     parser.add_argument("--out", required=True, type=output_path, help="output PNG")
     parser.add_argument(
+        "--overwrite", action="store_true", help="replace an existing --out file (never an input)"
+    )
+    parser.add_argument(
         "--strategy", default="visible_mbd", choices=STRATEGIES, help="positive-sample strategy"
     )
     parser.add_argument("--cache-dir", default=None, help="visibility cache (default: as sempose preprocess)")
@@ -47,10 +50,12 @@ def run(args: argparse.Namespace) -> int:
     from sempose.labels.cache import load_or_compute_visibility
     from sempose.labels.visibility import boxes_from_bop
     from sempose.labels.viz import draw_labels
+    from sempose.outputs import check_output_file
 
     scene_id, im_id = _parse_image(args.image)
     ds = BopDataset(args.dataset_root)
     split = ds.split(args.split)
+    check_output_file(args.out, args.overwrite, [("--split", split.path), ("--cache-dir", args.cache_dir)])
     image = split.rgb(scene_id, im_id)
     gt = split.gt_arrays(scene_id, im_id, info=True)
     if "bbox_obj" not in gt:

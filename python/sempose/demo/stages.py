@@ -134,6 +134,11 @@ def train(
         val_images = max(1, int(base["data"]["val"]["max_images"]))
         # ... and the validation the trainer runs when it stops at the time limit
         left = deadline - time.time() - reserve_s(probe["val_s"] / val_images) - probe["val_s"]
+        if left <= 0:
+            raise InvalidInputError(
+                f"minutes: the budget is spent before training ({left / 60:.1f} min left after the data, "
+                "the timing probe and the time kept for prediction and evaluation); give more minutes"
+            )
         sched = plan_steps(
             left, probe["step_s"], probe["val_s"], cfg.val_points, base["schedule"]["ckpt_every"]
         )

@@ -267,6 +267,68 @@ def validate(cfg: TrainConfig) -> None:
                 f"config key 'data.val.scenes' is required: the validation split '{v.split}' is also a "
                 "training split, so name the scenes to hold out from training (e.g. [49])"
             )
+    validate_ranges(cfg)
+
+
+#: Most loader worker processes (``data.num_workers``) and CPU threads (``schedule.threads``) a
+#: config may ask for: beyond them a machine hangs or runs out of memory starting them.
+MAX_WORKERS = 256
+MAX_THREADS = 1024
+#: Seeds are what numpy's global RNG takes: integers in [0, 2**32 - 1].
+MAX_SEED = 2**32 - 1
+
+
+def _check(ok: bool, key: str, rule: str, value: Any) -> None:
+    if not ok:
+        raise ConfigError(f"config key '{key}' must be {rule}, got {value!r}")
+
+
+def _finite(x: Any) -> bool:
+    return isinstance(x, int | float) and math.isfinite(x)
+
+
+def validate_ranges(cfg: TrainConfig) -> None:
+    """Range checks of values whose type is right but whose value makes no sense (a fraction of 2,
+    a negative count, a probability above 1): each raises ConfigError naming the key."""
+    d, sc, a = cfg.data, cfg.schedule, cfg.data.augment
+    _check(_finite(d.min_visib_fract) and 0.0 <= d.min_visib_fract <= 1.0,
+           "data.min_visib_fract", "in [0, 1]", d.min_visib_fract)  # fmt: skip
+    _check(0 <= d.num_workers <= MAX_WORKERS, "data.num_workers", f"in 0..{MAX_WORKERS}", d.num_workers)
+    if sc.threads is not None:
+        _check(
+            1 <= sc.threads <= MAX_THREADS, "schedule.threads", f"in 1..{MAX_THREADS} (or null)", sc.threads
+        )
+    _check(0 <= sc.seed <= MAX_SEED, "schedule.seed", f"an integer in 0..{MAX_SEED}", sc.seed)
+    _check(_finite(cfg.optim.clip_grad_norm) and cfg.optim.clip_grad_norm >= 0,
+           "optim.clip_grad_norm", "a number >= 0 (0: no clipping)", cfg.optim.clip_grad_norm)  # fmt: skip
+    if sc.time_limit_min is not None:
+        _check(_finite(sc.time_limit_min) and sc.time_limit_min >= 0,
+               "schedule.time_limit_min", "a number >= 0 (or null)", sc.time_limit_min)  # fmt: skip
+    for name in ("color_prob", "blur_prob", "noise_prob", "dropout_prob", "invert_prob", "background_prob"):
+        value = getattr(a, name)
+        _check(
+            _finite(value) and 0.0 <= value <= 1.0, f"data.augment.{name}", "a probability in [0, 1]", value
+        )
+    for name in ("brightness", "contrast", "saturation", "hue", "add", "blur_sigma", "noise_std",
+                 "dropout_size", "scale", "shift"):  # fmt: skip
+        value = getattr(a, name)
+        _check(_finite(value) and value >= 0, f"data.augment.{name}", "a number >= 0", value)
+    _check(a.dropout_holes >= 0, "data.augment.dropout_holes", "an integer >= 0", a.dropout_holes)
+    _check(a.scale < 1, "data.augment.scale", "below 1 (a zoom factor U(1-scale, 1+scale))", a.scale)
+    v = d.val
+    _check(v.max_images >= 1, "data.val.max_images", "an integer >= 1", v.max_images)
+    _check(v.batch_size >= 1, "data.val.batch_size", "an integer >= 1", v.batch_size)
+    _check(_finite(v.score_threshold) and 0.0 <= v.score_threshold <= 1.0,
+           "data.val.score_threshold", "in [0, 1]", v.score_threshold)  # fmt: skip
+    if d.epoch_size is not None:
+        _check(d.epoch_size >= sc.batch_size, "data.epoch_size",
+               f"at least schedule.batch_size ({sc.batch_size}) samples (or null)", d.epoch_size)  # fmt: skip
+    cache = d.visibility_cache
+    if cache is not None and cache != "default" and not Path(cache).is_dir():
+        raise ConfigError(
+            f"config key 'data.visibility_cache': folder {cache} not found (run sempose preprocess, "
+            "or use null to compute the maps on the fly)"
+        )
 
 
 def val_metric_names() -> tuple[str, ...]:
@@ -319,4 +381,5 @@ __all__ = [
     "selects_best",
     "val_metric_names",
     "validate",
+    "validate_ranges",
 ]
