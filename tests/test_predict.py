@@ -260,7 +260,7 @@ def test_predict_on_image_files(trained, tmp_path, capsys) -> None:
     bad[bad.index("--camera") + 1] = str(tmp_path / "nocam.json")
     assert main(bad) == 2 and "nocam.json" in capsys.readouterr().err
     (imgs / "photo9.png").write_bytes(b"garbage")
-    assert main(args) == 2 and "photo9.png" in capsys.readouterr().err
+    assert main([*args, "--overwrite"]) == 2 and "photo9.png" in capsys.readouterr().err
 
 
 def test_overlay_selection_keeps_best_per_object_and_confident_ones():

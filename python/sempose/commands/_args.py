@@ -79,6 +79,19 @@ def positive_int(text: str) -> int:
     return n
 
 
+#: Most worker processes or threads a command may start: beyond it a machine hangs or runs out
+#: of memory starting them (the training config's data.num_workers has the same limit).
+MAX_WORKERS = 256
+
+
+def worker_count(text: str) -> int:
+    """A number of workers in 1..:data:`MAX_WORKERS`."""
+    n = positive_int(text)
+    if n > MAX_WORKERS:
+        raise argparse.ArgumentTypeError(f"expected at most {MAX_WORKERS} workers, got {text!r}")
+    return n
+
+
 def nonneg_int(text: str) -> int:
     """An integer >= 0."""
     n = int(_number(text, int, "an integer >= 0"))

@@ -29,6 +29,7 @@ from sempose.commands._args import (
     output_path,
     positive_float,
     positive_int,
+    worker_count,
 )
 
 #: Smallest ``--minutes``: below it the timing probe and the evaluation alone take the budget.
@@ -102,7 +103,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     parser.add_argument(
         "--workers",
-        type=positive_int,
+        type=worker_count,
         default=None,
         help="generation/preprocessing workers (default: all cores)",
     )

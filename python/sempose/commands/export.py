@@ -91,8 +91,8 @@ def run(args: argparse.Namespace) -> int:
     from sempose.outputs import check_output_file
     from sempose.predict import SEMPose
 
-    check_output_file(args.out, args.overwrite, [("--checkpoint", args.checkpoint)])
     net = SEMPose.from_checkpoint(args.checkpoint, device="cpu")
+    check_output_file(args.out, args.overwrite, [("--checkpoint", args.checkpoint)])
     path = export_onnx(net.model, args.out, postprocess=args.postprocess, opset=args.opset)
     size_mb = path.stat().st_size / 2**20
     w, h = net.model.cfg.input_size

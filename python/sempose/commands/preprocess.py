@@ -15,7 +15,7 @@ import argparse
 import json
 import os
 
-from sempose.commands._args import nonneg_int, output_path, positive_int, split_name
+from sempose.commands._args import nonneg_int, output_path, split_name, worker_count
 from sempose.labels.cache import CACHED_STRATEGIES
 
 
@@ -30,7 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "center needs no cache",
     )
     parser.add_argument(
-        "--workers", type=positive_int, default=os.cpu_count() or 1, help="threads (default: all cores)"
+        "--workers", type=worker_count, default=os.cpu_count() or 1, help="threads (default: all cores)"
     )
     parser.add_argument(
         "--cache-dir",

@@ -31,6 +31,7 @@ from sempose.commands._args import (
     positive_int,
     split_name,
     unit_float,
+    worker_count,
 )
 from sempose.errors import InvalidInputError
 from sempose.outputs import claim
@@ -78,7 +79,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "(smaller: tighter clusters, more occlusion)",
     )  # fmt: skip
     parser.add_argument(
-        "--workers", type=positive_int, default=min(4, os.cpu_count() or 1),
+        "--workers", type=worker_count, default=min(4, os.cpu_count() or 1),
         help="worker processes (default: min(4, cores))",
     )  # fmt: skip
     parser.add_argument("--images-per-scene", type=positive_int, default=500, help="images per scene folder")

@@ -32,6 +32,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from sempose.data.bop.files import read_image
 from sempose.errors import DatasetError, InvalidInputError
 from sempose.geometry import crop_intrinsics, scale_intrinsics
 
@@ -148,9 +149,7 @@ class BackgroundPool:
 
     def sample(self, rng: np.random.Generator, height: int, width: int) -> U8:
         path = self.files[int(rng.integers(len(self.files)))]
-        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise DatasetError(f"cannot decode background image {path}")
+        bgr = read_image(path, cv2.IMREAD_COLOR)  # bytes + imdecode: any file name
         img = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
         h, w = img.shape[:2]
         aspect = width / height

@@ -32,6 +32,7 @@ import numpy as np
 import numpy.typing as npt
 
 from sempose import atomic, metrics
+from sempose.data.bop.files import open_regular
 from sempose.errors import DatasetError, InvalidInputError
 from sempose.metrics import EVAL_ROTATION_TOL, ROTATION_TOL
 
@@ -217,80 +218,10 @@ def read_results(
             image_ids = split.image_ids
         if obj_ids is None:
             obj_ids = split.dataset.obj_ids
-    try:
-        with open(path, encoding="utf-8", newline="") as f:
-            text = f.read()
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: results file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DatasetError(f"{path}: cannot read: {exc}") from None
-    lines = text.split("\n")
-    while lines and lines[-1].strip() == "":
-        lines.pop()
-    if not lines:
-        raise DatasetError(f"{path}:1: empty file, expected the header {HEADER!r}")
-    header = lines[0].rstrip("\r").strip()
-    if header.lstrip("\ufeff") != HEADER:
-        raise DatasetError(f"{path}:1: bad header {header[:80]!r}, expected {HEADER!r}")
-
-    n = len(lines) - 1
-    ints = np.empty((n, 3), np.int64)
-    score_s: list[str] = []
-    r_s: list[str] = []
-    t_s: list[str] = []
-    time_s: list[str] = []
-    for i in range(n):
-        ln = i + 2
-        row = lines[i + 1].rstrip("\r")
-        if row.strip() == "":
-            raise DatasetError(f"{path}:{ln}: empty line")
-        parts = row.split(",")
-        if len(parts) != 7:
-            raise DatasetError(f"{path}:{ln}: expected 7 fields ({HEADER}), got {len(parts)}")
-        for c in range(3):
-            s = parts[c].strip()
-            # ASCII digits only: str.isdigit() and int() also take e.g. Arabic-Indic '١' as 1.
-            if not (s.isascii() and s.isdigit()):
-                hint = "" if s.isascii() else " (ASCII digits 0-9 only)"
-                raise DatasetError(
-                    f"{path}:{ln}: {FIELDS[c]} must be a non-negative integer, got {s!r}{hint}"
-                )
-            v = int(s)
-            if v > _INT64_MAX:
-                raise DatasetError(f"{path}:{ln}: {FIELDS[c]} {s} is out of range (at most 2^63 - 1)")
-            ints[i, c] = v
-        r_tok = parts[4].split()
-        if len(r_tok) != 9:
-            raise DatasetError(f"{path}:{ln}: R must have 9 space-separated numbers, got {len(r_tok)}")
-        t_tok = parts[5].split()
-        if len(t_tok) != 3:
-            raise DatasetError(f"{path}:{ln}: t must have 3 space-separated numbers, got {len(t_tok)}")
-        score_s.append(parts[3])
-        r_s.extend(r_tok)
-        t_s.extend(t_tok)
-        time_s.append(parts[6])
-
-    def to_float(tokens: list[str], per_row: int, name: str) -> _F64:
-        try:
-            arr = np.array(tokens, dtype=np.float64)
-        except ValueError:
-            for k, tok in enumerate(tokens):
-                try:
-                    float(tok)
-                except ValueError:
-                    raise DatasetError(
-                        f"{path}:{k // per_row + 2}: {name} has a value that is not a number: {tok.strip()!r}"
-                    ) from None
-            raise
-        bad = _first_bad(~np.isfinite(arr))
-        if bad is not None:
-            raise DatasetError(f"{path}:{bad // per_row + 2}: {name} is not finite: {tokens[bad].strip()!r}")
-        return arr
-
-    score = to_float(score_s, 1, "score")
-    R = to_float(r_s, 9, "R").reshape(n, 3, 3)
-    t = to_float(t_s, 3, "t").reshape(n, 3)
-    time = to_float(time_s, 1, "time")
+    with open_regular(path, MAX_RESULTS_BYTES, "results file") as raw:
+        cols = _parse_rows(path, raw)
+    scene_id, im_id, obj_id, score, R, t, time = cols
+    n = len(scene_id)
 
     bad_r = first_non_rotation(R, rot_tol)
     if bad_r is not None:
@@ -299,7 +230,6 @@ def read_results(
     if bad is not None:
         raise DatasetError(f"{path}:{bad + 2}: time must be >= 0 or -1 (unknown), got {time[bad]:g}")
 
-    scene_id, im_id, obj_id = ints[:, 0].copy(), ints[:, 1].copy(), ints[:, 2].copy()
     if obj_ids is not None:
         known = np.asarray(sorted(int(o) for o in obj_ids), np.int64)
         bad = _first_bad(~np.isin(obj_id, known))
@@ -317,6 +247,127 @@ def read_results(
                 )
     _check_times(scene_id, im_id, time, lambda i: f"{path}:{i + 2}", lambda i: f"line {i + 2}", DatasetError)
     return Results(scene_id, im_id, obj_id, score, R, t, time, np.arange(2, n + 2, dtype=np.int64), path)
+
+
+#: Largest results file read (bytes): a BOP results file of a whole dataset is a few hundred MB.
+MAX_RESULTS_BYTES = 4 << 30
+#: Rows parsed at a time: the file is read as a stream and converted chunk by chunk, so that the
+#: reader holds the columns (about the file's size) plus one chunk of text.
+_CHUNK_ROWS = 65536
+
+
+def _parse_rows(path: Path, raw: Any) -> tuple[_I64, _I64, _I64, _F64, _F64, _F64, _F64]:
+    """The columns of a results CSV read from the binary stream ``raw`` (every row check of
+    :func:`read_results` that needs no dataset)."""
+    import io
+
+    f = io.TextIOWrapper(raw, encoding="utf-8", newline="")
+    ints: list[_I64] = []
+    floats: list[_F64] = []
+    rows: list[list[str]] = []
+    blank = 0  # line number of a blank line (an error unless only blank lines follow it)
+    ln = 0
+    n_rows = 0
+
+    def flush() -> None:
+        nonlocal rows
+        if not rows:
+            return
+        first = ln_of_first
+        block = np.empty((len(rows), 3), np.int64)
+        tokens: list[str] = []
+        for k, parts in enumerate(rows):
+            where = first + k
+            for c in range(3):
+                s = parts[c].strip()
+                # ASCII digits only: str.isdigit() and int() also take e.g. Arabic-Indic '١' as 1.
+                if not (s.isascii() and s.isdigit()):
+                    hint = "" if s.isascii() else " (ASCII digits 0-9 only)"
+                    raise DatasetError(
+                        f"{path}:{where}: {FIELDS[c]} must be a non-negative integer, got {s[:40]!r}{hint}"
+                    )
+                if len(s.lstrip("0")) > 19 or int(s) > _INT64_MAX:
+                    raise DatasetError(
+                        f"{path}:{where}: {FIELDS[c]} {s[:40]}{'...' if len(s) > 40 else ''} is out of range "
+                        "(at most 2^63 - 1)"
+                    )
+                block[k, c] = int(s)
+            r_tok = parts[4].split()
+            if len(r_tok) != 9:
+                raise DatasetError(f"{path}:{where}: R must have 9 space-separated numbers, got {len(r_tok)}")
+            t_tok = parts[5].split()
+            if len(t_tok) != 3:
+                raise DatasetError(f"{path}:{where}: t must have 3 space-separated numbers, got {len(t_tok)}")
+            tokens.append(parts[3])
+            tokens.extend(r_tok)
+            tokens.extend(t_tok)
+            tokens.append(parts[6])
+        try:
+            arr = np.array(tokens, dtype=np.float64)
+        except ValueError:
+            arr = None
+        if arr is None or not np.isfinite(arr).all():
+            names = ["score", *["R"] * 9, *["t"] * 3, "time"]
+            for k, tok in enumerate(tokens):
+                try:
+                    x = float(tok)
+                except ValueError:
+                    raise DatasetError(
+                        f"{path}:{first + k // 14}: {names[k % 14]} has a value that is not a number: "
+                        f"{tok.strip()[:40]!r}"
+                    ) from None
+                if not np.isfinite(x):
+                    raise DatasetError(
+                        f"{path}:{first + k // 14}: {names[k % 14]} is not finite: {tok.strip()[:40]!r}"
+                    )
+            raise DatasetError(f"{path}:{first}: malformed numbers")  # not reached
+        ints.append(block)
+        floats.append(arr.reshape(len(rows), 14))
+        rows = []
+
+    ln_of_first = 2
+    try:
+        for line in f:
+            ln += 1
+            row = line.rstrip("\n").rstrip("\r")
+            if ln == 1:
+                header = row.strip()
+                if header.lstrip("\ufeff") != HEADER:
+                    raise DatasetError(f"{path}:1: bad header {header[:80]!r}, expected {HEADER!r}")
+                continue
+            if row.strip() == "":
+                blank = blank or ln
+                continue
+            if blank:
+                raise DatasetError(f"{path}:{blank}: empty line")
+            if not row.isascii():
+                # float() reads non-ASCII digits (e.g. Arabic-Indic) too: the format has none
+                bad = next(ch for ch in row if not ch.isascii())
+                raise DatasetError(f"{path}:{ln}: non-ASCII character {bad!r} (ASCII digits 0-9 only)")
+            parts = row.split(",")
+            if len(parts) != 7:
+                raise DatasetError(f"{path}:{ln}: expected 7 fields ({HEADER}), got {len(parts)}")
+            if not rows:
+                ln_of_first = ln
+            rows.append(parts)
+            n_rows += 1
+            if len(rows) >= _CHUNK_ROWS:
+                flush()
+        flush()
+    except UnicodeDecodeError as exc:
+        raise DatasetError(f"{path}:{ln + 1}: cannot read: not UTF-8 text ({exc.reason})") from None
+    except OSError as exc:
+        raise DatasetError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    finally:
+        f.detach()
+    if ln == 0:
+        raise DatasetError(f"{path}:1: empty file, expected the header {HEADER!r}")
+    ids = np.concatenate(ints) if ints else np.zeros((0, 3), np.int64)
+    num = np.concatenate(floats) if floats else np.zeros((0, 14), np.float64)
+
+    R = np.ascontiguousarray(num[:, 1:10]).reshape(-1, 3, 3)
+    t = np.ascontiguousarray(num[:, 10:13])
+    return ids[:, 0].copy(), ids[:, 1].copy(), ids[:, 2].copy(), num[:, 0].copy(), R, t, num[:, 13].copy()
 
 
 def _check_times(

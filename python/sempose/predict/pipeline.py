@@ -47,12 +47,9 @@ def load_camera_json(path: str | Path) -> F64:
 
 def read_rgb(path: str | Path) -> np.ndarray:
     """An image file as uint8 RGB; DatasetError names the file when it cannot be decoded."""
-    path = Path(path)
-    if not path.is_file():
-        raise DatasetError(f"{path}: file not found")
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise DatasetError(f"{path}: cannot decode image")
+    from sempose.data.bop.files import read_image
+
+    img = read_image(path, cv2.IMREAD_COLOR)  # bytes + imdecode: any file name
     return np.ascontiguousarray(cv2.cvtColor(img, cv2.COLOR_BGR2RGB))
 
 

@@ -204,9 +204,9 @@ def image_background(rng: np.random.Generator, files: Sequence[Path], height: in
     import cv2
 
     path = files[int(rng.integers(0, len(files)))]
-    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise InvalidInputError(f"backgrounds: cannot read image {path}")
+    from sempose.data.bop.files import read_image
+
+    bgr = read_image(path, cv2.IMREAD_COLOR)  # bytes + imdecode: any file name
     h, w = bgr.shape[:2]
     scale = rng.uniform(0.5, 1.0)
     ch, cw = max(1, int(h * scale)), max(1, int(w * scale))
