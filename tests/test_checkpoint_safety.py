@@ -77,7 +77,7 @@ def test_orphaned_tmp_files_are_removed_safely(tmp_path) -> None:
         assert outside.read_bytes() == b"keep me"
     finally:
         os.close(fd)
-    assert ckpt_io.load(folder / "latest.pt")["step"] == 3
+    assert ckpt_io.load(folder / "latest.pt", require_model=False)["step"] == 3
     # once its writer is gone, the next save removes it too
     ckpt_io.save_atomic({"format": ckpt_io.FORMAT, "version": 1, "step": 4}, folder / "latest.pt")
     assert not busy.exists() and link.is_symlink()

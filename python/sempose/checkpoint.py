@@ -27,6 +27,7 @@ from __future__ import annotations
 import os
 import pickle
 import random
+import re
 import stat
 from pathlib import Path
 from typing import Any
@@ -97,14 +98,30 @@ def save_atomic(obj: Any, path: str | Path) -> None:
                 _lock(f.fileno(), blocking=True)  # held until the file is closed (renamed)
                 if os.fstat(f.fileno()).st_nlink == 0:
                     raise _Raced
-                torch.save(obj, f)
+                try:
+                    torch.save(obj, f)
+                except RuntimeError as exc:  # torch hides the write's OSError ("unexpected pos")
+                    cause = _write_error(exc)
+                    if cause is not None and cause.strerror:
+                        raise OSError(cause.errno, cause.strerror, str(path)) from None
+                    raise OSError(f"{path}: cannot write the checkpoint: {exc}") from None
             return
         except _Raced:
             continue
     raise OSError(f"{path}: could not create a temporary file that stays (concurrent cleanup)")
 
 
-def load(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+def _write_error(exc: BaseException) -> OSError | None:
+    """The OSError under a torch write error (its cause or context), named for the user."""
+    seen = exc.__cause__ or exc.__context__
+    while seen is not None and not isinstance(seen, OSError):
+        seen = seen.__cause__ or seen.__context__
+    return seen
+
+
+def load(
+    path: str | Path, map_location: str | torch.device = "cpu", require_model: bool = True
+) -> dict[str, Any]:
     """Loads a SEMPose checkpoint safely; DatasetError names the file when it is missing/corrupt."""
     path = Path(path)
     if not path.is_file():
@@ -114,23 +131,75 @@ def load(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str
     except pickle.UnpicklingError as exc:
         # torch's message advises weights_only=False, i.e. running the file's code: never do
         # that for a sempose checkpoint (which holds plain data only); name what it refused
-        why = str(exc)
-        detail = next(
-            (ln.split("error:", 1)[-1].strip() for ln in why.splitlines() if "WeightsUnpickler error" in ln),
-            why.splitlines()[0] if why else type(exc).__name__,
-        )
-        detail = detail.split(" Please use", 1)[0].split(" Check the documentation", 1)[0].rstrip(". ")
         raise DatasetError(
             f"{path} is not a sempose checkpoint: it holds Python objects that a safe load refuses "
-            f"({detail}); sempose checkpoints contain plain data only"
+            f"({_refusal(str(exc))}); sempose checkpoints contain plain data only"
         ) from None
-    except Exception as exc:  # torch raises RuntimeError/EOFError/... on damaged files
-        raise DatasetError(f"cannot read checkpoint {path}: {exc}") from exc
+    except Exception as exc:  # torch raises RuntimeError/EOFError/IndexError/... on damaged files
+        raise DatasetError(
+            f"cannot read checkpoint {path}: the file is damaged or not a PyTorch checkpoint ({_reason(exc)})"
+        ) from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
         raise DatasetError(f"{path} is not a SEMPose checkpoint (no '{FORMAT}' marker)")
-    if int(ckpt.get("version", 0)) > VERSION:
-        raise DatasetError(f"{path}: checkpoint version {ckpt.get('version')} is newer than {VERSION}")
+    version = ckpt.get("version", 0)
+    if isinstance(version, bool) or not isinstance(version, int):
+        raise DatasetError(f"{path}: checkpoint version must be an integer, got {str(version)[:40]!r}")
+    if version > VERSION:
+        raise DatasetError(f"{path}: checkpoint version {version} is newer than {VERSION}")
+    check_contents(ckpt, path, require_model)
     return ckpt
+
+
+_REFUSED = (
+    re.compile(r"(?:Unsupported global: |unsupported )(GLOBAL [^\s]+)"),
+    re.compile(r"(Unsupported operand [^\s]+)"),
+    re.compile(r"WeightsUnpickler error: ([^\n]+)"),
+)
+
+
+def _refusal(message: str) -> str:
+    """What a safe load refused (``GLOBAL posix.system``), from torch's message without its
+    advice to load the file unsafely."""
+    for pattern in _REFUSED:
+        m = pattern.search(message)
+        if m is not None and "weights_only" not in m.group(1) and "trust" not in m.group(1):
+            return m.group(1).rstrip(" .")
+    return "unsupported Python objects"
+
+
+def _reason(exc: BaseException) -> str:
+    """A reason a reader can use: the exception's type always, its message's first sentence
+    when it has one (torch's can be empty, a bare number or a page of advice)."""
+    text = " ".join(str(exc).split()).split(". ")[0]
+    if not text or text.isdigit() or len(text) < 4:
+        return f"{type(exc).__name__}{': ' + text if text else ''}"
+    return f"{type(exc).__name__}: {text[:200]}"
+
+
+def check_contents(ckpt: dict[str, Any], path: str | Path, require_model: bool = True) -> None:
+    """The parts every reader needs: ``model`` (a state dict of finite tensors: a network with NaN
+    or infinite weights predicts nothing), ``model_config`` (a dict) and ``obj_ids`` (integers);
+    DatasetError names the file and the part."""
+    model = ckpt.get("model")
+    if model is None and not require_model:
+        model = {}
+    elif not isinstance(model, dict) or not model:
+        raise DatasetError(f"{path}: checkpoint has no 'model' (the network weights)")
+    for name, value in model.items():
+        if not isinstance(value, torch.Tensor):
+            raise DatasetError(f"{path}: model weight {str(name)[:80]!r} is not a tensor")
+        if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+            raise DatasetError(
+                f"{path}: model weight {name!r} holds NaN or infinite values (a diverged training?); "
+                "use an earlier checkpoint"
+            )
+    if "model_config" in ckpt and not isinstance(ckpt["model_config"], dict):
+        raise DatasetError(f"{path}: checkpoint 'model_config' must be a mapping")
+    ids = ckpt.get("obj_ids")
+    if ids is not None and (
+        not isinstance(ids, list) or not all(isinstance(o, int) and not isinstance(o, bool) for o in ids)
+    ):
+        raise DatasetError(f"{path}: checkpoint 'obj_ids' must be a list of integers, got {str(ids)[:60]!r}")
 
 
 # ---------------------------------------------------------------------------------------------

@@ -340,13 +340,16 @@ def _parse_rows(path: Path, raw: Any) -> tuple[_I64, _I64, _I64, _F64, _F64, _F6
                 continue
             if blank:
                 raise DatasetError(f"{path}:{blank}: empty line")
-            if not row.isascii():
-                # float() reads non-ASCII digits (e.g. Arabic-Indic) too: the format has none
-                bad = next(ch for ch in row if not ch.isascii())
-                raise DatasetError(f"{path}:{ln}: non-ASCII character {bad!r} (ASCII digits 0-9 only)")
             parts = row.split(",")
             if len(parts) != 7:
                 raise DatasetError(f"{path}:{ln}: expected 7 fields ({HEADER}), got {len(parts)}")
+            if not row.isascii():
+                # float() reads non-ASCII digits (e.g. Arabic-Indic) too: the format has none
+                c = next(k for k, part in enumerate(parts) if not part.isascii())
+                bad = next(ch for ch in parts[c] if not ch.isascii())
+                raise DatasetError(
+                    f"{path}:{ln}: {FIELDS[c]} has the non-ASCII character {bad!r} (ASCII digits 0-9 only)"
+                )
             if not rows:
                 ln_of_first = ln
             rows.append(parts)

@@ -232,6 +232,8 @@ def vsd_scores(
             meshes.append(trimesh.load(path, force="mesh", process=False))
         except Exception as exc:  # trimesh raises many types on a bad file
             raise DatasetError(f"{path}: cannot load the model for VSD: {exc}") from None
+        if len(meshes[-1].faces) == 0:
+            raise DatasetError(f"{path}: the model has no faces (a point cloud); VSD renders meshes")
     model_index = {o: i for i, o in enumerate(gt.obj_ids)}
     vr = VsdRenderer(meshes)
     m = len(pairs)

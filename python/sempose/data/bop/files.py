@@ -30,20 +30,48 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
     atomic.write_text(path, text, fsync=False)
 
 
+#: Largest JSON file read (bytes): a BOP scene_gt.json of a large scene is tens of MB.
+MAX_JSON_BYTES = 2 << 30
+
+
 def load_json(path: str | os.PathLike[str]) -> Any:
-    """Parses a JSON file; a missing or malformed file raises :class:`DatasetError` naming it."""
+    """Parses a JSON file; a missing, unreadable or malformed file (invalid UTF-8, nesting too
+    deep, a number too long to convert) raises :class:`DatasetError` naming it."""
     path = Path(path)
+    data = read_regular_file(path, MAX_JSON_BYTES, "file")
     try:
-        with open(path, "rb") as f:
-            return json.load(f)
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: file not found") from None
+        return json.loads(data.decode("utf-8-sig"))
+    except UnicodeDecodeError as exc:
+        line = data[: exc.start].count(b"\n") + 1
+        raise DatasetError(
+            f"{_shown(path)}: invalid JSON at line {line}: not UTF-8 text (byte {exc.start})"
+        ) from None
     except json.JSONDecodeError as exc:
         raise DatasetError(
-            f"{path}: invalid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}"
+            f"{_shown(path)}: invalid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}"
         ) from None
-    except OSError as exc:
-        raise DatasetError(f"{path}: cannot read: {exc}") from None
+    except RecursionError:
+        raise DatasetError(f"{_shown(path)}: invalid JSON: nested too deeply") from None
+    except ValueError as exc:  # e.g. an integer of more than 4300 digits
+        raise DatasetError(f"{_shown(path)}: invalid JSON: {exc}") from None
+
+
+def strict_int(text: Any) -> int:
+    """An integer from a JSON key or a field: ``int`` itself, or a string of ASCII digits (an
+    optional ``-``), at most 19 digits. ``int()`` alone also takes e.g. Arabic-Indic digits,
+    spaces, ``_`` and 5000-digit numbers; anything else raises ValueError."""
+    if isinstance(text, bool):
+        raise ValueError(text)
+    if isinstance(text, int):
+        if abs(text) >= 2**63:
+            raise ValueError(text)
+        return text
+    if not isinstance(text, str):
+        raise ValueError(text)
+    digits = text[1:] if text.startswith("-") else text
+    if not (digits.isascii() and digits.isdigit()) or len(digits) > 19:
+        raise ValueError(text)
+    return int(text)
 
 
 def int_keys(data: Any, path: Path) -> dict[int, Any]:
@@ -52,13 +80,32 @@ def int_keys(data: Any, path: Path) -> dict[int, Any]:
     out: dict[int, Any] = {}
     for k, v in data.items():
         try:
-            out[int(k)] = v
-        except (TypeError, ValueError):
-            raise DatasetError(f"{path}: key {k!r} is not an integer id") from None
+            key = strict_int(k)
+        except ValueError:
+            raise DatasetError(f"{path}: key {k[:40]!r} is not an integer id (ASCII digits)") from None
+        if key in out:
+            raise DatasetError(f"{path}: key {k!r} is the id {key} given twice")
+        out[key] = v
     return out
 
 
+def number(value: Any, path: Path, what: str) -> float:
+    """A finite JSON number (not a string, a bool or null): DatasetError names ``what``."""
+    if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value):
+        raise DatasetError(f"{path}: {what} must be a number, got {str(value)[:40]!r}")
+    return float(value)
+
+
+def _numbers_only(value: Any) -> bool:
+    """A (nested) list of JSON numbers: no strings (numpy would parse them), bools or nulls."""
+    if isinstance(value, list):
+        return all(_numbers_only(v) for v in value)
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
 def floats(value: Any, n: int, path: Path, what: str) -> npt.NDArray[np.float64]:
+    if not _numbers_only(value):
+        raise DatasetError(f"{path}: {what} is not a list of numbers")
     try:
         arr = np.asarray(value, dtype=np.float64).reshape(-1)
     except (TypeError, ValueError):
@@ -114,7 +161,7 @@ def read_image(path: str | os.PathLike[str], flags: int) -> np.ndarray:
     regular file, larger than :data:`MAX_IMAGE_BYTES` or not an image."""
     import cv2
 
-    data = read_regular_file(path, MAX_IMAGE_BYTES, "image file")
+    data = read_regular_file(path, MAX_IMAGE_BYTES, "file")
     img = cv2.imdecode(np.frombuffer(data, np.uint8), flags) if data else None
     if img is None:
         raise DatasetError(f"{_shown(Path(path))}: cannot decode image")

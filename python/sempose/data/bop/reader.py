@@ -10,6 +10,7 @@ arrays. No per-image directory scans. Every missing or malformed file raises
 from __future__ import annotations
 
 import os
+import re
 import threading
 from pathlib import Path
 from typing import Any, TypedDict
@@ -17,7 +18,7 @@ from typing import Any, TypedDict
 import numpy as np
 import numpy.typing as npt
 
-from sempose.data.bop.files import floats, int_keys, load_json, read_image, scene_name
+from sempose.data.bop.files import floats, int_keys, load_json, number, read_image, scene_name
 from sempose.data.bop.models_info import read_models_info
 from sempose.errors import DatasetError
 
@@ -55,8 +56,10 @@ def _stack(values: list[Any], n: int, path: Path, where: Any) -> npt.NDArray[np.
     if not values:
         return np.zeros((0, n), np.float64)
     try:
-        arr = np.asarray(values, dtype=np.float64)
-    except (TypeError, ValueError):
+        arr = np.asarray(values)
+        # numbers only: numpy would also parse strings ("1.5") into floats
+        arr = arr.astype(np.float64) if arr.dtype.kind in "iuf" else None
+    except (TypeError, ValueError, OverflowError):
         arr = None
     if arr is None or arr.shape != (len(values), n) or not np.isfinite(arr).all():
         for i, v in enumerate(values):
@@ -83,6 +86,8 @@ def _strict_int(v: Any) -> int:
         raise ValueError(v)
     if isinstance(v, float) and not v.is_integer():
         raise ValueError(v)
+    if abs(v) >= 2**63:
+        raise OverflowError(v)
     return int(v)
 
 
@@ -98,6 +103,35 @@ def _ints(values: list[Any], path: Path, key: str, where: Any) -> npt.NDArray[np
                     f"{path}: {where(i)}: missing or bad field {key!r} (expected an integer, got {v!r})"
                 ) from None
         raise
+
+
+_SCENE_DIR = re.compile(r"[0-9]{6}")
+
+
+def scene_folders(split_dir: Path) -> list[int]:
+    """Scene ids of a split folder: its sub-folders named with exactly 6 ASCII digits (BOP's
+    ``{scene_id:06d}``). Another all-digit name (``0``, ``0000005``, non-ASCII digits) raises
+    DatasetError: read as a number it would name another folder, or two folders one scene."""
+    out = []
+    for p in sorted(split_dir.iterdir()):
+        if not p.is_dir():
+            continue
+        if _SCENE_DIR.fullmatch(p.name):
+            out.append(int(p.name))
+        elif p.name.isdigit():
+            hint = f" (expected {int(p.name):06d})" if p.name.isascii() and len(p.name) < 20 else ""
+            raise DatasetError(
+                f"{p}: scene folders are named with 6 ASCII digits{hint}; rename it or move it out"
+            )
+    return out
+
+
+def _depth_scale(value: Any, path: Path, im: int | None) -> float:
+    """``depth_scale`` of a camera entry (of image ``im``): a finite number > 0."""
+    if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value) or value <= 0:
+        where = "" if im is None else f" image {im}:"
+        raise DatasetError(f"{path}:{where} depth_scale must be a number > 0, got {str(value)[:40]!r}")
+    return float(value)
 
 
 class _SceneGt:
@@ -157,6 +191,12 @@ class _SceneGt:
                 info_path,
                 lambda i: f"{where(i)} visib_fract",
             ).reshape(n)
+            vf = self.info["visib_fract"]
+            bad = np.flatnonzero(~((vf >= 0) & (vf <= 1)))
+            if len(bad):
+                raise DatasetError(
+                    f"{info_path}: {where(int(bad[0]))}: visib_fract must be in [0, 1], got {vf[bad[0]]:g}"
+                )
         for arr in (self.obj_id, self.R, self.t, *(self.info or {}).values()):
             arr.setflags(write=False)
 
@@ -175,7 +215,7 @@ class BopSplit:
         self.path = dataset.root / name
         if not self.path.is_dir():
             raise DatasetError(f"{self.path}: split folder not found")
-        scenes = sorted(int(p.name) for p in self.path.iterdir() if p.is_dir() and p.name.isdigit())
+        scenes = scene_folders(self.path)
         self._cameras: dict[int, dict[int, dict[str, Any]]] = {}
         self._image_ids: list[tuple[int, int]] = []
         for sid in scenes:
@@ -193,11 +233,11 @@ class BopSplit:
             for k, (im, c) in enumerate(zip(ims, entries, strict=True)):
                 entry = dict(c)
                 entry["K"] = Ks[k].reshape(3, 3)
-                entry["depth_scale"] = float(c.get("depth_scale", 1.0))
+                entry["depth_scale"] = _depth_scale(c.get("depth_scale", 1.0), cam_path, im)
                 if "cam_R_w2c" in c:
-                    entry["cam_R_w2c"] = floats(
-                        c["cam_R_w2c"], 9, cam_path, f"image {im} cam_R_w2c"
-                    ).reshape(3, 3)
+                    entry["cam_R_w2c"] = floats(c["cam_R_w2c"], 9, cam_path, f"image {im} cam_R_w2c").reshape(
+                        3, 3
+                    )
                 if "cam_t_w2c" in c:
                     entry["cam_t_w2c"] = floats(c["cam_t_w2c"], 3, cam_path, f"image {im} cam_t_w2c")
                 parsed[im] = entry
@@ -499,8 +539,23 @@ class BopDataset:
                 raise DatasetError(f"{path}: cannot read PLY: {exc}") from None
             if not hasattr(mesh, "vertices") or len(mesh.vertices) == 0:
                 raise DatasetError(f"{path}: model has no vertices")
+            faces = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))))
+            nv = len(mesh.vertices)
+            if faces.size and (faces.min() < 0 or faces.max() >= nv):
+                bad = int(faces.max() if faces.max() >= nv else faces.min())
+                raise DatasetError(f"{path}: a face refers to vertex {bad}, the model has {nv} (0..{nv - 1})")
             with self._lock:
                 self._meshes[obj_id] = mesh
+        return mesh
+
+    def mesh(self, obj_id: int) -> Any:
+        """:meth:`model` as a triangle mesh: a model without faces (a point cloud) raises
+        DatasetError naming the file, for what needs surfaces (rendering, VSD)."""
+        mesh = self.model(obj_id)
+        if len(getattr(mesh, "faces", ())) == 0:
+            raise DatasetError(
+                f"{self.model_path(obj_id)}: the model has no faces (a point cloud); rendering needs a mesh"
+            )
         return mesh
 
     def model_points(self, obj_id: int) -> npt.NDArray[np.float64]:
@@ -531,8 +586,17 @@ class BopDataset:
             width, height = int(cam["width"]), int(cam["height"])
         except (KeyError, TypeError, ValueError) as exc:
             raise DatasetError(f"{path}: missing or bad field {exc}") from None
+        for key in ("fx", "fy", "cx", "cy"):
+            number(cam[key], path, key)
+        for key, v in (("width", cam["width"]), ("height", cam["height"])):
+            try:
+                if _strict_int(v) <= 0:
+                    raise ValueError(v)
+            except (ValueError, OverflowError):
+                raise DatasetError(f"{path}: {key} must be an integer > 0, got {str(v)[:40]!r}") from None
         out = dict(cam)
-        out.update(K=K, width=width, height=height, depth_scale=float(cam.get("depth_scale", 1.0)))
+        scale = cam.get("depth_scale", 1.0)
+        out.update(K=K, width=width, height=height, depth_scale=_depth_scale(scale, path, None))
         return out
 
     @property
@@ -597,10 +661,18 @@ class BopDataset:
             raise DatasetError(f"{p}: expected a JSON list of targets")
         out = []
         for i, t in enumerate(data):
-            try:
-                rec = {k: int(t[k]) for k in ("scene_id", "im_id", "obj_id", "inst_count")}
-            except (KeyError, TypeError, ValueError) as exc:
-                raise DatasetError(f"{p}: target {i}: missing or bad field {exc}") from None
+            if not isinstance(t, dict):
+                raise DatasetError(f"{p}: target {i}: expected an object, got {str(t)[:40]!r}")
+            rec = {}
+            for k in ("scene_id", "im_id", "obj_id", "inst_count"):
+                if k not in t:
+                    raise DatasetError(f"{p}: target {i}: missing or bad field {k!r}")
+                try:
+                    rec[k] = _strict_int(t[k])  # 1.7 or "2" is not a count
+                except (ValueError, OverflowError):
+                    raise DatasetError(
+                        f"{p}: target {i}: {k} must be an integer, got {str(t[k])[:40]!r}"
+                    ) from None
             if rec["inst_count"] < 1:
                 raise DatasetError(f"{p}: target {i}: inst_count must be >= 1")
             out.append(rec)
