@@ -184,6 +184,29 @@ def apply_overrides(data: dict[str, Any], overrides: Iterable[str]) -> dict[str,
     return data
 
 
+#: Largest config file read (bytes): configs are a few kB.
+MAX_CONFIG_BYTES = 1 << 20
+
+
+def read_config_file(path: str | Path, what: str = "a config") -> dict[str, Any]:
+    """:func:`read_yaml` of a file: a missing, too large or binary (not UTF-8) file raises
+    :class:`ConfigError` naming it."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"config file not found: {p}")
+    if p.stat().st_size > MAX_CONFIG_BYTES:
+        raise ConfigError(f"{p}: {p.stat().st_size} bytes, too large for {what} (at most {MAX_CONFIG_BYTES})")
+    raw = p.read_bytes()
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw[: exc.start].count(b"\n") + 1
+        raise ConfigError(
+            f"{p} line {line}: not a YAML text file (invalid UTF-8 at byte {exc.start})"
+        ) from None
+    return read_yaml(text, p, what)
+
+
 def read_yaml(text: str, where: str | Path, what: str = "a config") -> dict[str, Any]:
     """The top-level mapping of the YAML ``text`` read from ``where`` (empty: ``{}``); a
     :class:`ConfigError` names ``where`` and, for a syntax error, the line."""
@@ -193,6 +216,8 @@ def read_yaml(text: str, where: str | Path, what: str = "a config") -> dict[str,
         mark = getattr(exc, "problem_mark", None)
         line = f" line {mark.line + 1}" if mark is not None else ""
         raise ConfigError(f"{where}{line}: invalid YAML: {exc}") from exc
+    except RecursionError:
+        raise ConfigError(f"{where}: invalid YAML: nested too deeply") from None
     if loaded is None:
         return {}
     if not isinstance(loaded, dict):
@@ -200,4 +225,12 @@ def read_yaml(text: str, where: str | Path, what: str = "a config") -> dict[str,
     return loaded
 
 
-__all__ = ["apply_overrides", "build", "coerce", "deep_update", "parse_value", "read_yaml"]
+__all__ = [
+    "apply_overrides",
+    "build",
+    "coerce",
+    "deep_update",
+    "parse_value",
+    "read_config_file",
+    "read_yaml",
+]

@@ -37,6 +37,19 @@ from sempose.errors import InvalidInputError
 from sempose.outputs import claim
 
 
+#: Largest image side: the generator renders each object alone on a canvas of three times the
+#: image size (amodal boxes as bop_toolkit computes them), and the renderer's limit is 32768 px.
+MAX_SIDE = 32768 // 3
+
+
+def image_side(text: str) -> int:
+    """An image side of 1..:data:`MAX_SIDE` px."""
+    n = positive_int(text)
+    if n > MAX_SIDE:
+        raise argparse.ArgumentTypeError(f"expected at most {MAX_SIDE} px, got {text!r}")
+    return n
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, type=output_path, help="dataset root folder to write")
     parser.add_argument(
@@ -100,8 +113,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--train-split", type=split_name, default="train_pbr", help="name of the train split folder"
     )
     parser.add_argument("--test-split", type=split_name, default="test", help="name of the test split folder")
-    parser.add_argument("--width", type=positive_int, default=640, help="image width, px")
-    parser.add_argument("--height", type=positive_int, default=480, help="image height, px")
+    parser.add_argument("--width", type=image_side, default=640, help=f"image width, px (at most {MAX_SIDE})")
+    parser.add_argument(
+        "--height", type=image_side, default=480, help=f"image height, px (at most {MAX_SIDE})"
+    )
     parser.add_argument(
         "--K",
         type=float,

@@ -39,9 +39,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def _parse_image(spec: str) -> tuple[int, int]:
     try:
         scene, im = spec.split("/")
+        if not all(p.isascii() and p.isdigit() and len(p) <= 18 for p in (scene, im)):
+            raise ValueError(spec)  # int() also takes non-ASCII digits, spaces and '_'
         return int(scene), int(im)
     except ValueError:
-        raise InvalidInputError(f"--image: expected SCENE/IM (two integers), got {spec!r}") from None
+        raise InvalidInputError(
+            f"--image: expected SCENE/IM (two integers of ASCII digits), got {spec!r}"
+        ) from None
 
 
 def run(args: argparse.Namespace) -> int:

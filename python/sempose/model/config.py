@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from sempose.config_loader import build, deep_update, read_yaml
+from sempose.config_loader import build, deep_update, read_config_file, read_yaml
 from sempose.errors import ConfigError
 
 STRIDES: tuple[int, ...] = (8, 16, 32, 64, 128)
@@ -295,6 +295,12 @@ def apply_ablation(cfg: ModelConfig, row: str, record: bool = True) -> ModelConf
     return cfg
 
 
+#: Range of each side of ``input_size`` (px): below the smallest the P3 level has one or two cells,
+#: above the largest one image's feature maps exceed any accelerator's memory.
+MIN_INPUT_SIDE = 16
+MAX_INPUT_SIDE = 8192
+
+
 def validate(cfg: ModelConfig) -> None:
     """Checks choices and ranges; raises :class:`ConfigError` naming the key."""
     for key, choices in _CHOICES.items():
@@ -306,6 +312,13 @@ def validate(cfg: ModelConfig) -> None:
         raise ConfigError(f"config key 'objects' has duplicate ids: {cfg.objects}")
     if len(cfg.input_size) != 2 or min(cfg.input_size) < 1:
         raise ConfigError(f"config key 'input_size' must be [width, height] > 0, got {cfg.input_size}")
+    w, h = cfg.input_size
+    sides_ok = all(MIN_INPUT_SIDE <= x <= MAX_INPUT_SIDE and x % 2 == 0 for x in (w, h))
+    if not sides_ok:
+        raise ConfigError(
+            f"config key 'input_size' must be even sides of {MIN_INPUT_SIDE}..{MAX_INPUT_SIDE} px (the first "
+            f"stride-2 layers halve them), got {cfg.input_size}"
+        )
     positive = {
         "neck.channels": cfg.neck.channels,
         "head.gn_groups": cfg.head.gn_groups,
@@ -345,6 +358,9 @@ def validate(cfg: ModelConfig) -> None:
         raise ConfigError(
             f"config key 'head.gn_groups' ({cfg.head.gn_groups}) must divide the head width {width}"
         )
+    for key in ("postprocess.score_thresh", "postprocess.nms_thresh"):
+        if not 0.0 <= _get(cfg, key) <= 1.0:
+            raise ConfigError(f"config key '{key}' must be in [0, 1], got {_get(cfg, key)}")
     if not 0.0 < cfg.head.prior_prob < 1.0:
         raise ConfigError(f"config key 'head.prior_prob' must be in (0, 1), got {cfg.head.prior_prob}")
 
@@ -363,7 +379,7 @@ def read_config_dict(name_or_path: str | Path) -> dict[str, Any]:
     if path.suffix in (".yaml", ".yml") or path.exists():
         if not path.is_file():
             raise ConfigError(f"config: file not found: {path}")
-        text, where = path.read_text(encoding="utf-8"), str(path)
+        return read_config_file(path, "a model config")
     else:
         res = importlib.resources.files("sempose") / "configs" / "model" / f"{name_or_path}.yaml"
         if not res.is_file():

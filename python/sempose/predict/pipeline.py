@@ -31,10 +31,11 @@ def load_camera_json(path: str | Path) -> F64:
     path = Path(path)
     if not path.is_file():
         raise DatasetError(f"camera file not found: {path}")
-    try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise DatasetError(f"{path}: invalid JSON: {exc}") from exc
+    from sempose.data.bop.files import load_json
+
+    data = load_json(path)  # bad bytes, bad JSON: DatasetError naming the file
+    if not isinstance(data, dict):
+        raise DatasetError(f"{path}: expected a JSON object with fx/fy/cx/cy, K or cam_K")
     try:
         if "K" in data or "cam_K" in data:
             K = np.asarray(data.get("K", data.get("cam_K")), np.float64).reshape(3, 3)

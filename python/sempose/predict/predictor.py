@@ -115,7 +115,10 @@ class SEMPose:
         mcfg = ck.get("model_config")
         if not isinstance(mcfg, dict) or not mcfg:
             raise ConfigError(f"checkpoint {path} has no model config")
-        model = build_model(mcfg)
+        try:
+            model = build_model(mcfg)
+        except (InvalidInputError, TypeError, ValueError, KeyError) as exc:
+            raise ConfigError(f"checkpoint {path}: its model config is not valid: {exc}") from None
         try:
             model.load_state_dict(ck["model"])
         except RuntimeError as exc:

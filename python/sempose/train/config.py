@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from sempose.config_loader import apply_overrides, build, read_yaml
+from sempose.config_loader import apply_overrides, build, read_config_file
 from sempose.errors import ConfigError
 
 
@@ -190,10 +190,7 @@ def load_config(path: str | Path | None = None, overrides: Iterable[str] = ()) -
     badly typed value."""
     data: dict[str, Any] = {}
     if path is not None:
-        p = Path(path)
-        if not p.is_file():
-            raise ConfigError(f"config file not found: {p}")
-        data = read_yaml(p.read_text(), p, "a training config")
+        data = read_config_file(path, "a training config")
     else:
         data = config_to_dict(TrainConfig())
     apply_overrides(data, overrides)
