@@ -36,7 +36,6 @@ from sempose.commands._args import (
 from sempose.errors import InvalidInputError
 from sempose.outputs import claim
 
-
 #: Largest image side: the generator renders each object alone on a canvas of three times the
 #: image size (amodal boxes as bop_toolkit computes them), and the renderer's limit is 32768 px.
 MAX_SIDE = 32768 // 3
