@@ -1,11 +1,12 @@
 """Visibility maps, label assignment and ``sempose preprocess`` speed (``make bench``; the last
 stdout line is the JSON summary of benchmarks/run_all.py).
 
-1. Minimum-barrier visibility of a 200×200 px box (DESIGN §4: crop 220×220 → 150×150, blur,
-   4 FastMBD passes, resize back) on 640×480 images of ``sempose synth``: ms per box on ONE
-   thread (target ≤ 0.7 ms, issue 18), against the implementation before the issue-18 speed
-   work timed in the same run (``_geom.visibility_maps(..., baseline=True)``, the same maps
-   bit for bit), and the speed-up of 2 threads over 1 on 48 boxes (target ≥ 1.7×).
+1. Minimum-barrier visibility of a 200×200 px box ("Visibility and labels" in docs/design.md:
+   crop 220×220 → 150×150, blur, 4 FastMBD passes, resize back) on 640×480 images of
+   ``sempose synth``: ms per box on ONE thread (target ≤ 0.7 ms), against the implementation
+   before the speed work timed in the same run (``_geom._testing.visibility_maps_baseline``, the
+   same maps bit for bit; the dev build of ``make build`` has it, the wheel does not), and the
+   speed-up of 2 threads over 1 on 48 boxes (target ≥ 1.7×).
    ``--quick``: only the 1-thread figures of this item (about 10 s).
 2. Full label assignment (``sempose.labels.assign_targets``, visible_mbd with the maps given)
    of a 640×480 image with 10 objects: ms per image (target ≤ 3 ms).
@@ -91,7 +92,15 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="only the 1-thread per-box figures")
     args = ap.parse_args(argv)
-    from sempose import _geom
+    try:
+        from sempose._geom import _testing
+    except ImportError:
+        print(
+            "bench_visibility: the baseline needs sempose._geom._testing, in the dev build only "
+            "(make build: maturin develop --release --features testing)",
+            file=sys.stderr,
+        )
+        return 2
     from sempose.data.bop import BopDataset
     from sempose.labels import assign_targets, preprocess_split, visibility_maps
     from sempose.labels.visibility import boxes_from_bop
@@ -114,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
         img_c, boxes_c = np.ascontiguousarray(img), np.ascontiguousarray(boxes, dtype=np.float64)
 
         def base1() -> None:
-            _geom.visibility_maps(img_c, boxes_c, num_threads=1, baseline=True)
+            _testing.visibility_maps_baseline(img_c, boxes_c, num_threads=1)
 
         # 1 thread, 2 threads and the baseline interleaved, so that a burst of load on a shared
         # machine hits all of them.
@@ -132,8 +141,9 @@ def main(argv: list[str] | None = None) -> int:
         msb_wall, msb_cpu = wb / n * 1e3, cb / n * 1e3
         print(
             f"visibility 200x200 box, 1 thread: {ms1_wall:.3f} ms wall, {ms1_cpu:.3f} ms CPU per box "
-            f"(target <= {BOX_TARGET_MS} ms); baseline (before issue 18, same run) {msb_wall:.3f} ms wall, "
-            f"{msb_cpu:.3f} ms CPU -> {msb_wall / ms1_wall:.2f}x wall, {msb_cpu / ms1_cpu:.2f}x CPU"
+            f"(target <= {BOX_TARGET_MS} ms); baseline (before the speed work, same run) "
+            f"{msb_wall:.3f} ms wall, {msb_cpu:.3f} ms CPU -> {msb_wall / ms1_wall:.2f}x wall, "
+            f"{msb_cpu / ms1_cpu:.2f}x CPU"
         )
         box_figures = [
             {
@@ -141,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
                 "value": round(ms1_cpu, 4),
                 "unit": "ms",
                 "baseline": round(msb_cpu, 4),
-                "baseline_name": "implementation before issue 18 (same run, same maps)",
+                "baseline_name": "implementation before the speed work (same run, same maps)",
                 "ratio": round(msb_cpu / ms1_cpu, 3),
                 "target": f"value <= {BOX_TARGET_MS}",
                 "pass": ms1_cpu <= BOX_TARGET_MS,
@@ -151,7 +161,7 @@ def main(argv: list[str] | None = None) -> int:
                 "value": round(ms1_wall, 4),
                 "unit": "ms",
                 "baseline": round(msb_wall, 4),
-                "baseline_name": f"implementation before issue 18 (same run; load {load:.1f})",
+                "baseline_name": f"implementation before the speed work (same run; load {load:.1f})",
                 "ratio": round(msb_wall / ms1_wall, 3),
                 "target": f"value <= {BOX_TARGET_MS}",
                 "pass": ms1_wall <= BOX_TARGET_MS,

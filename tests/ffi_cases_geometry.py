@@ -28,9 +28,14 @@ VALID = {
         {"focal_ref": 1000.0},
         {"3:ndim"},
     ),
+    # NaN/Inf matrices are "not a rotation" (a result, not an error); N = 0 is valid.
+    "first_non_rotation": (g.first_non_rotation, (R, 0.1), {}, {"0:nan", "0:inf", "0:empty"}),
 }
 
 CASES = {
+    "first_non_rotation": [
+        ("value", lambda: g.first_non_rotation(R, 0.6), r"tol: must be a finite number in \[0, 0.5\]"),
+    ],
     "rot6d_to_matrix": [
         ("degenerate", lambda: g.rot6d_to_matrix(np.zeros((2, 6))), r"r6d: degenerate input at row 0"),
         (

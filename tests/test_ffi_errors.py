@@ -30,8 +30,9 @@ str]]`` of ``(label, thunk, exception, regex)``; each case is attributed to the 
 its ``thunk`` names (``thunk.__code__.co_names``), and ``exception`` must be
 ``InvalidInputError`` or a subclass.
 
-Coverage: every public callable of ``sempose._geom`` (and every public method of its classes)
-must appear in ``VALID`` or ``CASES`` of some module; an uncovered binding fails
+Coverage: every public callable of ``sempose._geom`` and of its test-hook submodule
+``sempose._geom._testing`` (dev build; keyed by their plain names), and every public method of
+its classes, must appear in ``VALID`` or ``CASES`` of some module; an uncovered binding fails
 ``test_every_binding_is_covered``.
 """
 
@@ -49,11 +50,13 @@ import numpy as np
 import pytest
 
 from sempose import _geom
+from sempose._geom import _testing
 
 HERE = Path(__file__).resolve().parent
 if str(HERE) not in sys.path:
     sys.path.insert(0, str(HERE))
 
+NAMESPACES = (_geom, _testing)
 MODULES = [
     importlib.import_module(m.name)
     for m in pkgutil.iter_modules([str(HERE)])
@@ -71,7 +74,8 @@ def _referenced_bindings(thunk) -> list[str]:
         inner = getattr(cell.cell_contents, "__code__", None)
         if inner is not None:
             names.extend(inner.co_names)
-    return [n for n in names if n != "InvalidInputError" and callable(getattr(_geom, n, None))]
+    bound = [n for n in names if any(callable(getattr(ns, n, None)) for ns in NAMESPACES)]
+    return [n for n in bound if n != "InvalidInputError"]
 
 
 for _mod in MODULES:
@@ -95,7 +99,7 @@ KINDS = {"dtype", "layout", "nan", "inf", "empty", "shape", "ndim", "degenerate"
 
 def public_bindings() -> set[str]:
     names = set()
-    for name, obj in vars(_geom).items():
+    for name, obj in [item for ns in NAMESPACES for item in vars(ns).items()]:
         if name.startswith("_") or not callable(obj):
             continue
         if inspect.isclass(obj) and issubclass(obj, BaseException):

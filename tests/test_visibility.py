@@ -23,7 +23,7 @@ RNG = np.random.default_rng(1234)
 )
 def test_resize_u8_downscale_equals_cv2(src, dst) -> None:
     im = RNG.integers(0, 256, (*src, 3), dtype=np.uint8)
-    ours = _geom.mbd_resize_u8(im, *dst)
+    ours = _geom._testing.mbd_resize_u8(im, *dst)
     ref = cv2.resize(im, (dst[1], dst[0]), interpolation=cv2.INTER_LINEAR)
     np.testing.assert_array_equal(ours, ref)
 
@@ -31,25 +31,25 @@ def test_resize_u8_downscale_equals_cv2(src, dst) -> None:
 @pytest.mark.parametrize("src,dst", [((44, 44), (150, 150)), ((40, 90), (150, 338)), ((97, 61), (239, 150))])
 def test_resize_u8_upscale_equals_cv2(src, dst) -> None:
     im = RNG.integers(0, 256, (*src, 3), dtype=np.uint8)
-    np.testing.assert_array_equal(_geom.mbd_resize_u8(im, *dst), cv2.resize(im, (dst[1], dst[0])))
+    np.testing.assert_array_equal(_geom._testing.mbd_resize_u8(im, *dst), cv2.resize(im, (dst[1], dst[0])))
 
 
 def test_resize_f32_matches_cv2() -> None:
     m = RNG.random((150, 187), dtype=np.float32)
     for dh, dw in [(220, 274), (90, 112), (150, 187)]:
         np.testing.assert_allclose(
-            _geom.mbd_resize_f32(m, dh, dw), cv2.resize(m, (dw, dh)), rtol=1e-4, atol=1e-5
+            _geom._testing.mbd_resize_f32(m, dh, dw), cv2.resize(m, (dw, dh)), rtol=1e-4, atol=1e-5
         )
 
 
 @pytest.mark.parametrize("ksize", [3, 5, 7, 9])
 def test_gaussian_kernel_and_blur_equal_cv2(ksize) -> None:
     np.testing.assert_allclose(
-        _geom.mbd_gaussian_kernel(ksize, 0.0), cv2.getGaussianKernel(ksize, 0).ravel(), atol=1e-12
+        _geom._testing.mbd_gaussian_kernel(ksize, 0.0), cv2.getGaussianKernel(ksize, 0).ravel(), atol=1e-12
     )
     im = RNG.integers(0, 256, (61, 83, 3), dtype=np.uint8)
     np.testing.assert_array_equal(
-        _geom.mbd_gaussian_blur(im, ksize, 0.0), cv2.GaussianBlur(im, (ksize, ksize), 0)
+        _geom._testing.mbd_gaussian_blur(im, ksize, 0.0), cv2.GaussianBlur(im, (ksize, ksize), 0)
     )
 
 
@@ -57,8 +57,10 @@ def test_default_blur_sigma_is_opencv_rule() -> None:
     # σ = 0.3·((9 − 1)·0.5 − 1) + 0.8 = 1.7; an explicit σ of 1.7 gives the same 8-bit blur.
     assert math.isclose(0.3 * ((9 - 1) * 0.5 - 1) + 0.8, 1.7)
     im = RNG.integers(0, 256, (40, 50, 3), dtype=np.uint8)
-    np.testing.assert_array_equal(_geom.mbd_gaussian_blur(im, 9, 1.7), cv2.GaussianBlur(im, (9, 9), 1.7))
-    np.testing.assert_array_equal(_geom.mbd_gaussian_blur(im), cv2.GaussianBlur(im, (9, 9), 0))
+    np.testing.assert_array_equal(
+        _geom._testing.mbd_gaussian_blur(im, 9, 1.7), cv2.GaussianBlur(im, (9, 9), 1.7)
+    )
+    np.testing.assert_array_equal(_geom._testing.mbd_gaussian_blur(im), cv2.GaussianBlur(im, (9, 9), 0))
 
 
 # ---- step 4: seeds -------------------------------------------------------------------------
@@ -71,7 +73,7 @@ def seeds_reference(h: int, w: int, step: int = 3) -> set[tuple[int, int]]:
 
 @pytest.mark.parametrize("h,w", [(150, 150), (150, 232), (301, 150), (7, 8)])
 def test_border_seeds(h, w) -> None:
-    got = {(int(x), int(y)) for x, y in _geom.mbd_border_seeds(h, w, 3)}
+    got = {(int(x), int(y)) for x, y in _geom._testing.mbd_border_seeds(h, w, 3)}
     assert got == seeds_reference(h, w)
 
 
@@ -115,10 +117,11 @@ def mbd_reference(img: np.ndarray, seeds: np.ndarray, factor: float, passes: int
 def test_fast_mbd_equals_reference() -> None:
     img = cv2.GaussianBlur(RNG.integers(0, 256, (19, 23, 3), dtype=np.uint8), (3, 3), 0)
     img[5:12, 6:15] = (200, 40, 90)
-    seeds = _geom.mbd_border_seeds(19, 23, 3)
+    seeds = _geom._testing.mbd_border_seeds(19, 23, 3)
     for passes in (1, 2, 4):
         np.testing.assert_array_equal(
-            _geom.mbd_distance(img, seeds, 0.01 / 400, passes), mbd_reference(img, seeds, 0.01 / 400, passes)
+            _geom._testing.mbd_distance(img, seeds, 0.01 / 400, passes),
+            mbd_reference(img, seeds, 0.01 / 400, passes),
         )
 
 

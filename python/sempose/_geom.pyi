@@ -11,8 +11,10 @@ __version__: str
 
 class InvalidInputError(ValueError): ...
 
-# --- py_geometry.rs: rotation and translation coding ---------------------------------------
+# --- py_geometry.rs: rotation and translation coding, the rotation rule ----------------------
 DEFAULT_FOCAL_REF: float
+ROTATION_TOL: float
+EVAL_ROTATION_TOL: float
 
 def rot6d_to_matrix(r6d: _F64) -> _F64: ...
 def matrix_to_rot6d(R: _F64) -> _F64: ...
@@ -24,14 +26,12 @@ def decode_translation(
     codes: _F64, anchors: _F64, strides: _F64, K: _F64, focal_ref: float = ...
 ) -> _F64: ...
 def anchor_points(height: int, width: int, stride: int) -> _F64: ...
+def first_non_rotation(R: _F64, tol: float) -> tuple[int, str] | None: ...
 
 # --- py_metrics.rs: pose errors, symmetries, recall and AUC ---------------------------------
 from typing import final  # noqa: E402
 
 _I64: TypeAlias = npt.NDArray[np.int64]
-
-ROTATION_TOL: float
-EVAL_ROTATION_TOL: float
 
 def add(pts: _F64, R_est: _F64, t_est: _F64, R_gt: _F64, t_gt: _F64) -> _F64: ...
 def add_s(pts: _F64, R_est: _F64, t_est: _F64, R_gt: _F64, t_gt: _F64) -> _F64: ...
@@ -195,7 +195,6 @@ def visibility_maps(
     k_area: int = ...,
     fill_seed: int = ...,
     num_threads: int = ...,
-    baseline: bool = ...,
 ) -> list[_BoxMapT]: ...
 def visibility_maps_batch(
     images: list[_U8],
@@ -214,12 +213,6 @@ def visibility_maps_batch(
     fill_seed: int = ...,
     num_threads: int = ...,
 ) -> list[list[_BoxMapT]]: ...
-def mbd_resize_u8(image: _U8, height: int, width: int) -> _U8: ...
-def mbd_resize_f32(map: _F32, height: int, width: int) -> _F32: ...
-def mbd_gaussian_blur(image: _U8, ksize: int = ..., sigma: float = ...) -> _U8: ...
-def mbd_gaussian_kernel(ksize: int = ..., sigma: float = ...) -> _F64: ...
-def mbd_border_seeds(height: int, width: int, step: int = ...) -> _VI64: ...
-def mbd_distance(image: _U8, seeds: _VI64, factor: float, passes: int = ...) -> _F64: ...
 def assign_targets(
     height: int,
     width: int,
@@ -253,3 +246,42 @@ def assign_targets_batch(
     focal_ref: float = ...,
     num_threads: int = ...,
 ) -> list[dict[str, npt.NDArray[np.generic]]]: ...
+
+# --- py_testing.rs: test and benchmark scaffolding (only in a `--features testing` build) ---
+# At run time `_testing` is a submodule (`from sempose._geom import _testing`, or
+# `import sempose._geom._testing`); a one-file stub cannot declare a submodule, so its
+# functions are typed as the static methods of a stand-in class (allowlisted for stubtest).
+@_final
+class _TestingModule:
+    @staticmethod
+    def visibility_maps_baseline(
+        image: _U8,
+        boxes: _F64,
+        *,
+        small_box_area: int = ...,
+        margin: float = ...,
+        short_edge: int = ...,
+        blur_ksize: int = ...,
+        blur_sigma: float = ...,
+        seed_step: int = ...,
+        passes: int = ...,
+        alpha: float = ...,
+        k_base: float = ...,
+        k_area: int = ...,
+        fill_seed: int = ...,
+        num_threads: int = ...,
+    ) -> list[_BoxMapT]: ...
+    @staticmethod
+    def mbd_resize_u8(image: _U8, height: int, width: int) -> _U8: ...
+    @staticmethod
+    def mbd_resize_f32(map: _F32, height: int, width: int) -> _F32: ...
+    @staticmethod
+    def mbd_gaussian_blur(image: _U8, ksize: int = ..., sigma: float = ...) -> _U8: ...
+    @staticmethod
+    def mbd_gaussian_kernel(ksize: int = ..., sigma: float = ...) -> _F64: ...
+    @staticmethod
+    def mbd_border_seeds(height: int, width: int, step: int = ...) -> _VI64: ...
+    @staticmethod
+    def mbd_distance(image: _U8, seeds: _VI64, factor: float, passes: int = ...) -> _F64: ...
+
+_testing: _TestingModule

@@ -1,6 +1,6 @@
 """Rotation and translation coders on numpy arrays (Rust core, exact, batched).
 
-Conventions (DESIGN §2, fixed once for the whole project):
+Conventions (fixed once for the whole project; "Conventions" in docs/design.md):
 
 - ``R`` maps model to camera coordinates, ``x_cam = R @ x_model + t``; ``t`` in millimetres.
 - 6D rotation = the first two **columns** of ``R``: ``r6d = [R[:,0], R[:,1]]`` flattened,

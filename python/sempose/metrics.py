@@ -1,6 +1,6 @@
 """Pose-error metrics with bop_toolkit semantics, computed exactly in the Rust core.
 
-Conventions (DESIGN §2, §5):
+Conventions ("Conventions" and "Metrics and protocols" in docs/design.md):
 
 - Model points ``pts`` are ``(P, 3)`` float64 in **millimetres**, in the model frame.
 - Poses map model to camera coordinates, ``x_cam = R @ x + t``: rotations ``R_est, R_gt``
@@ -35,6 +35,11 @@ For many estimates over a fixed set of objects use :class:`ModelSet`: models are
 
 Bad input (wrong shape or dtype, NaN/Inf, empty, a matrix that is not a rotation, …) raises
 :class:`sempose.InvalidInputError` naming the argument and the shape received.
+
+What counts as a rotation is one rule of the Rust core, used by every check of the project
+(metrics, renderer, results files, evaluator): ``max|RᵀR − I| <= tol``, ``|det R − 1| <= tol``
+and ``det R > 0``, with the tolerances :data:`ROTATION_TOL` (strict) and
+:data:`EVAL_ROTATION_TOL` (real BOP files); :func:`first_non_rotation` applies it to a batch.
 """
 
 from __future__ import annotations
@@ -50,7 +55,8 @@ from sempose.errors import InvalidInputError
 
 F64 = npt.NDArray[np.float64]
 
-#: Tolerance of the rotation check on ``R_est``/``R_gt`` (``max|RᵀR − I|`` and ``|det R − 1|``).
+#: Strict tolerance of the rotation check (``max|RᵀR − I|`` and ``|det R − 1|``): the default of
+#: the metrics on ``R_est``/``R_gt`` and the tolerance results files are written with.
 ROTATION_TOL: float = _geom.ROTATION_TOL
 
 #: Default tolerance of the evaluation path (``rot_tol=`` of :class:`ModelSet` methods and
@@ -164,6 +170,17 @@ def rotation_error(R_est: npt.ArrayLike, R_gt: npt.ArrayLike, rot_tol: float | N
     ``rot_tol``: ``None`` (strict, :data:`ROTATION_TOL`) or the tolerance of the evaluation
     path: near-rotations are used as given with ``R_g⁻¹`` in place of ``R_gᵀ`` (bop_toolkit ``re``)."""
     return _geom.rotation_error(_f64(R_est, "R_est"), _f64(R_gt, "R_gt"), rot_tol)
+
+
+def first_non_rotation(R: npt.ArrayLike, tol: float) -> tuple[int, str] | None:
+    """The first of ``R (N, 3, 3)`` (``N >= 0``) that is not a rotation within ``tol`` (in
+    ``[0, 0.5]``): ``(index, reason)`` with the reason in the words of every rotation error,
+    ``"max|R^T R - I| = 0.3, det R = 0.9; tolerance 0.1"``; ``None`` when all are rotations.
+
+    A matrix fails when ``max|RᵀR − I| > tol``, ``|det R − 1| > tol`` or ``det R <= 0``; NaN or
+    Inf entries fail as well (they are not an error here). Use :data:`ROTATION_TOL` or
+    :data:`EVAL_ROTATION_TOL` for ``tol``."""
+    return _geom.first_non_rotation(_f64(R, "R"), tol)
 
 
 def translation_error(t_est: npt.ArrayLike, t_gt: npt.ArrayLike) -> F64:
@@ -342,6 +359,7 @@ __all__ = [
     "add_s",
     "auc_mean_recall",
     "auc_vocap",
+    "first_non_rotation",
     "mspd",
     "mssd",
     "recall",

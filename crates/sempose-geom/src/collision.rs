@@ -7,13 +7,11 @@
 //! without interpenetration.
 
 use crate::error::{check_finite, GeomError, Result};
+use crate::rotation::{check_rotation, RIGID_ROTATION_TOL};
 use parry3d_f64::math::{Isometry, Point};
 use parry3d_f64::na::{Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use parry3d_f64::query;
 use parry3d_f64::shape::ConvexPolyhedron;
-
-/// Largest deviation of `R Rᵀ` from the identity accepted for a rotation.
-const ORTHO_TOL: f64 = 1e-6;
 
 /// Convex hulls of a list of models (mm).
 #[derive(Clone)]
@@ -142,17 +140,7 @@ impl HullSet {
                 })?;
             ids.push(id);
             let m = Matrix3::from_row_slice(&rot[9 * k..9 * k + 9]);
-            let err = (m * m.transpose() - Matrix3::identity()).abs().max();
-            if !(err <= ORTHO_TOL) || !(m.determinant() > 0.0) {
-                return Err(GeomError::degenerate(
-                    "R",
-                    k,
-                    format!(
-                        "not a rotation (|R Rᵀ − I| = {err:.2e}, det = {:.3})",
-                        m.determinant()
-                    ),
-                ));
-            }
+            check_rotation(&m, RIGID_ROTATION_TOL, "R", k)?;
             let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(m));
             let tr = Translation3::new(t[3 * k], t[3 * k + 1], t[3 * k + 2]);
             poses.push(Isometry::from_parts(tr, rot));

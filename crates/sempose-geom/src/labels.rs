@@ -1,5 +1,5 @@
-//! Positive-sample assignment over the FCOS levels and target encoding (DESIGN §4, paper
-//! Sec. 3.4).
+//! Positive-sample assignment over the FCOS levels and target encoding (paper Sec. 3.4;
+//! "Visibility and labels" in docs/design.md).
 //!
 //! Points: the anchor points of every level ([`crate::translation::anchor_points`]: cell
 //! centres, `ceil(H/s) × ceil(W/s)` cells), concatenated in level order, row-major within a
@@ -94,7 +94,8 @@ impl Strategy {
     }
 }
 
-/// Constants of the assignment (`Default`: DESIGN §4).
+/// Constants of the assignment (`Default`: the `DEFAULT_*` constants, the values of the module
+/// docs).
 #[derive(Debug, Clone, PartialEq)]
 pub struct AssignParams {
     pub strides: Vec<usize>,

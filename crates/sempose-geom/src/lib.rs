@@ -1,7 +1,7 @@
 //! SEMPose geometry core: everything that must be exact and fast on the CPU.
 //!
 //! Pure Rust (no Python); the `sempose-py` crate binds it as `sempose._geom`.
-//! Conventions (DESIGN §2): millimetres, `x_cam = R x_model + t`, row-major
+//! Conventions ("Conventions" in docs/design.md): millimetres, `x_cam = R x_model + t`, row-major
 //! buffers, 6D = first two columns of R.
 
 // `!(x > eps)` is deliberate throughout: unlike `x <= eps` it also rejects NaN.

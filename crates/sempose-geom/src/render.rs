@@ -29,6 +29,7 @@
 //! coordinates.
 
 use crate::error::{check_finite, GeomError, Result};
+use crate::rotation::{check_rotation, matrix_from_row_major, RIGID_ROTATION_TOL};
 use rayon::prelude::*;
 
 /// Sub-pixel precision of snapped screen coordinates: 1/256 px.
@@ -42,8 +43,6 @@ const BAND_ROWS: usize = 16;
 pub const MAX_IMAGE_SIDE: usize = 1 << 15;
 /// Largest accepted canvas (image, or image plus silhouette padding), in pixels.
 pub const MAX_CANVAS_PIXELS: usize = 1 << 26;
-/// Tolerance of the rotation check `|RᵀR − I|_max`, `det R > 0`.
-pub const ROTATION_TOL: f64 = 1e-6;
 
 /// One triangle mesh: vertices in mm, faces as vertex indices, per-vertex
 /// colours in `[0, 1]` and per-vertex normals (normalised on use).
@@ -277,7 +276,7 @@ impl Instance {
                 }
                 let mut rr = [0.0; 9];
                 rr.copy_from_slice(&r[9 * i..9 * i + 9]);
-                check_rotation(&rr, i)?;
+                check_rotation(&matrix_from_row_major(&rr), RIGID_ROTATION_TOL, "R", i)?;
                 Ok(Instance {
                     mesh: m as usize,
                     r: rr,
@@ -286,27 +285,6 @@ impl Instance {
             })
             .collect()
     }
-}
-
-fn check_rotation(r: &[f64; 9], index: usize) -> Result<()> {
-    let mut worst: f64 = 0.0;
-    for i in 0..3 {
-        for j in 0..3 {
-            let dot: f64 = (0..3).map(|k| r[3 * k + i] * r[3 * k + j]).sum();
-            let want = if i == j { 1.0 } else { 0.0 };
-            worst = worst.max((dot - want).abs());
-        }
-    }
-    let det = r[0] * (r[4] * r[8] - r[5] * r[7]) - r[1] * (r[3] * r[8] - r[5] * r[6])
-        + r[2] * (r[3] * r[7] - r[4] * r[6]);
-    if !(worst <= ROTATION_TOL) || !(det > 0.0) {
-        return Err(GeomError::degenerate(
-            "R",
-            index,
-            format!("not a rotation (max |RᵀR − I| = {worst:.2e}, det = {det:.4})"),
-        ));
-    }
-    Ok(())
 }
 
 /// Shading and clipping options.

@@ -1,5 +1,8 @@
-//! Rotation coding: 6D (first two **columns** of R, DESIGN §2), unit quaternions
-//! (scalar first: w, x, y, z) and the geodesic angle.
+//! Rotation coding: 6D (first two **columns** of R, see "Conventions" in docs/design.md), unit
+//! quaternions (scalar first: w, x, y, z), the geodesic angle, and the one rotation-validity
+//! rule of the project ([`RotationDefect`], [`check_rotation`], [`first_non_rotation`]) with its
+//! tolerances: every check of "is this a rotation?" (metrics, renderer, collision tests,
+//! quaternions, and in Python the results files and the evaluator) goes through it.
 //!
 //! Batched functions take flat row-major buffers: `N×6` for 6D, `N×9` for
 //! matrices (row-major 3×3), `N×4` for quaternions, and run over rows with rayon.
@@ -10,6 +13,126 @@ use rayon::prelude::*;
 
 /// Norm below which a 6D column (or the orthogonalised second column) is degenerate.
 pub const DEGENERATE_EPS: f64 = 1e-8;
+
+/// Strict tolerance of the rotation check: what the metrics accept by default and what results
+/// files are written with. The model-frame k-d tree of ADD-S relies on `R⁻¹ = Rᵀ`.
+pub const ROTATION_TOL: f64 = 1e-4;
+
+/// Default tolerance of the evaluation path (real BOP ground truth and result files are
+/// orthonormal only to about 1e-2, and bop_toolkit scores them as given).
+pub const EVAL_ROTATION_TOL: f64 = 0.1;
+
+/// Tolerance for matrices applied as rigid motions to meshes and hulls (renderer, collision
+/// tests): they come from the synthesis code's own rotations, exact to rounding, so a looser
+/// matrix is a bug upstream rather than noise in a file.
+pub const RIGID_ROTATION_TOL: f64 = 1e-6;
+
+/// How far a 3×3 matrix is from SO(3).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RotationDefect {
+    /// `max|RᵀR − I|` over the nine entries.
+    pub orthonormality: f64,
+    /// `det R`.
+    pub det: f64,
+}
+
+impl RotationDefect {
+    pub fn of(r: &Matrix3<f64>) -> Self {
+        RotationDefect {
+            orthonormality: (r.transpose() * r - Matrix3::identity()).abs().max(),
+            det: r.determinant(),
+        }
+    }
+
+    /// The rule: `max|RᵀR − I| ≤ tol`, `|det R − 1| ≤ tol` and `det R > 0` (NaN never passes).
+    pub fn within(&self, tol: f64) -> bool {
+        self.orthonormality <= tol && (self.det - 1.0).abs() <= tol && self.det > 0.0
+    }
+
+    /// Why a matrix fails (or passes) the rule at `tol`, in the words of every error message:
+    /// `max|R^T R - I| = 0.3, det R = 0.9; tolerance 0.1`.
+    pub fn describe(&self, tol: f64) -> String {
+        format!(
+            "max|R^T R - I| = {}, det R = {}; tolerance {}",
+            format_g(self.orthonormality, 3),
+            format_g(self.det, 4),
+            format_g(tol, 6)
+        )
+    }
+}
+
+/// `Ok` when `r` is a rotation within `tol` ([`RotationDefect::within`]), else a
+/// [`GeomError::Degenerate`] naming `name` row `index`: `not a rotation (max|R^T R - I| = …)`.
+pub fn check_rotation(r: &Matrix3<f64>, tol: f64, name: &str, index: usize) -> Result<()> {
+    let d = RotationDefect::of(r);
+    if d.within(tol) {
+        Ok(())
+    } else {
+        Err(GeomError::degenerate(
+            name,
+            index,
+            format!("not a rotation ({})", d.describe(tol)),
+        ))
+    }
+}
+
+/// Checks a rotation tolerance argument `name`: finite and in `[0, 0.5]` (beyond 0.5 a
+/// matrix may be far from any rotation and still pass).
+pub fn check_tolerance(name: &str, tol: f64) -> Result<()> {
+    if tol.is_finite() && (0.0..=0.5).contains(&tol) {
+        Ok(())
+    } else {
+        Err(GeomError::invalid(
+            name,
+            format!("must be a finite number in [0, 0.5], got {tol}"),
+        ))
+    }
+}
+
+/// The first matrix of `r (N, 3, 3)` (row-major, `N ≥ 0`; NaN/Inf count as "not a rotation")
+/// that is not a rotation within `tol`, with [`RotationDefect::describe`]'s reason; `None`
+/// when all are.
+pub fn first_non_rotation(r: &[f64], tol: f64) -> Result<Option<(usize, String)>> {
+    let n = rows_of("R", r, 9, "(N, 3, 3)")?;
+    check_tolerance("tol", tol)?;
+    Ok((0..n).find_map(|i| {
+        let d = RotationDefect::of(&matrix_from_row_major(&r[i * 9..i * 9 + 9]));
+        (!d.within(tol)).then(|| (i, d.describe(tol)))
+    }))
+}
+
+/// `x` as Python's `format(x, f".{sig}g")` writes it (`0.0201`, `1e-05`, `-1`, `nan`): the
+/// messages of the core and of the Python layer read the same.
+pub fn format_g(x: f64, sig: usize) -> String {
+    if !x.is_finite() {
+        return if x.is_nan() {
+            "nan".into()
+        } else if x > 0.0 {
+            "inf".into()
+        } else {
+            "-inf".into()
+        };
+    }
+    let sig = sig.max(1);
+    // Rounded to `sig` significant digits first: the exponent is the rounded value's.
+    let sci = format!("{:.*e}", sig - 1, x);
+    let (mantissa, exp) = sci.split_once('e').unwrap_or((&sci, "0"));
+    let exp: i32 = exp.parse().unwrap_or(0);
+    let strip = |s: &str| -> String {
+        if s.contains('.') {
+            s.trim_end_matches('0').trim_end_matches('.').to_string()
+        } else {
+            s.to_string()
+        }
+    };
+    if exp < -4 || exp >= sig as i32 {
+        let sign = if exp < 0 { '-' } else { '+' };
+        format!("{}e{sign}{:02}", strip(mantissa), exp.abs())
+    } else {
+        let decimals = (sig as i32 - 1 - exp).max(0) as usize;
+        strip(&format!("{x:.decimals$}"))
+    }
+}
 
 /// Layout of a 6D vector: `[a1x, a1y, a1z, a2x, a2y, a2z]` where `a1`, `a2` are
 /// the first and second columns of R.
@@ -77,10 +200,9 @@ pub fn geodesic_angle(a: &Matrix3<f64>, b: &Matrix3<f64>) -> f64 {
     c.clamp(-1.0, 1.0).acos()
 }
 
-/// Checks that `r` is a rotation within `tol` (‖RᵀR − I‖_max and |det − 1|).
+/// Whether `r` is a rotation within `tol` ([`RotationDefect::within`]).
 pub fn is_rotation(r: &Matrix3<f64>, tol: f64) -> bool {
-    let e = (r.transpose() * r - Matrix3::identity()).abs().max();
-    e <= tol && (r.determinant() - 1.0).abs() <= tol
+    RotationDefect::of(r).within(tol)
 }
 
 /// `(N, 6)` → `(N, 3, 3)`; degenerate rows are an error naming the row.
@@ -143,13 +265,7 @@ pub fn matrix_to_quaternion_batch(r: &[f64], name: &str, tol: f64) -> Result<Vec
         .into_par_iter()
         .map(|i| {
             let m = matrix_from_row_major(&r[i * 9..i * 9 + 9]);
-            if !is_rotation(&m, tol) {
-                return Err(GeomError::degenerate(
-                    name,
-                    i,
-                    format!("not a rotation matrix within tolerance {tol:.1e}"),
-                ));
-            }
+            check_rotation(&m, tol, name, i)?;
             let u = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(m));
             let mut c = [u.w, u.i, u.j, u.k];
             if c[0] < 0.0 {
@@ -215,6 +331,81 @@ mod tests {
         ));
         let parallel = [1.0, 2.0, 3.0, -2.0, -4.0, -6.0];
         assert!(rot6d_to_matrix(&parallel, "r6d", 0).is_err());
+    }
+
+    #[test]
+    fn format_g_matches_python() {
+        // Values and expectations from Python's `format(x, ".{sig}g")`.
+        for (x, sig, want) in [
+            (0.44, 3, "0.44"),
+            (0.020_12, 3, "0.0201"),
+            (-1.0, 4, "-1"),
+            (1e-4, 6, "0.0001"),
+            (1e-5, 6, "1e-05"),
+            (0.1, 6, "0.1"),
+            (0.0, 3, "0"),
+            (123_456.0, 3, "1.23e+05"),
+            (999.96, 4, "1000"),
+            (0.999_96, 4, "1"),
+            (2.5e-16, 3, "2.5e-16"),
+            (-0.000_123_4, 3, "-0.000123"),
+            (f64::NAN, 3, "nan"),
+            (f64::NEG_INFINITY, 3, "-inf"),
+        ] {
+            assert_eq!(format_g(x, sig), want, "{x} .{sig}g");
+        }
+    }
+
+    #[test]
+    fn rotation_rule() {
+        let r = rot(Vector3::new(0.2, 1.0, -0.4), 0.7);
+        assert!(RotationDefect::of(&r).within(1e-12));
+        // A scaled rotation: RᵀR − I = (s² − 1)·I, det = s³.
+        let s = 1.01;
+        let d = RotationDefect::of(&(r * s));
+        assert!((d.orthonormality - (s * s - 1.0)).abs() < 1e-12);
+        assert!((d.det - s * s * s).abs() < 1e-12);
+        assert!(d.within(0.05) && !d.within(0.02));
+        // |det R − 1| alone: orthonormality 0.0201 passes 0.025, det 1.0303 does not.
+        assert!(!d.within(0.025));
+        // A reflection is orthonormal but never a rotation, whatever the tolerance.
+        let flip = r * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, -1.0));
+        assert!(!RotationDefect::of(&flip).within(0.5));
+        let nan = Matrix3::from_element(f64::NAN);
+        assert!(!RotationDefect::of(&nan).within(0.5));
+        assert_eq!(
+            RotationDefect {
+                orthonormality: 0.3,
+                det: 0.9
+            }
+            .describe(0.1),
+            "max|R^T R - I| = 0.3, det R = 0.9; tolerance 0.1"
+        );
+        let e = check_rotation(&flip, 0.1, "R_est", 3)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with("R_est: degenerate input at row 3: not a rotation (max|R^T R - I| = "),
+            "{e}"
+        );
+        assert!(e.ends_with("det R = -1; tolerance 0.1)"), "{e}");
+    }
+
+    #[test]
+    fn first_non_rotation_finds_the_first() {
+        let good = matrix_to_row_major(&rot(Vector3::new(1.0, 0.0, 1.0), 0.3));
+        let mut bad = good;
+        bad[0] += 0.3;
+        let all: Vec<f64> = [good, good, bad, bad].concat();
+        let (i, why) = first_non_rotation(&all, 0.1).unwrap().unwrap();
+        assert_eq!(i, 2);
+        assert!(why.starts_with("max|R^T R - I| = 0."), "{why}");
+        assert!(why.ends_with("; tolerance 0.1"), "{why}");
+        assert_eq!(first_non_rotation(&all[..18], 0.1).unwrap(), None);
+        assert_eq!(first_non_rotation(&[], 0.1).unwrap(), None);
+        assert!(first_non_rotation(&all[..10], 0.1).is_err());
+        assert!(first_non_rotation(&all, f64::NAN).is_err());
+        assert!(first_non_rotation(&all, 0.6).is_err());
     }
 
     #[test]

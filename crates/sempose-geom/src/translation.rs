@@ -1,4 +1,5 @@
-//! Translation coding (DESIGN §2) and the anchor points of the FCOS levels.
+//! Translation coding ("Conventions" in docs/design.md) and the anchor points of the FCOS
+//! levels.
 //!
 //! Conventions fixed here, used by the label assigner, the torch coder and decoding:
 //! - **Anchor point** of feature cell `(i, j)` at stride `s` is the cell centre

@@ -15,7 +15,7 @@ use sempose_geom::GeomError;
 // The module path must be the importable one (`sempose._geom`): pickle looks the class up
 // by `__module__` + `__qualname__`, and an exception raised in a DataLoader or synth worker
 // travels to the parent process pickled. With a bare `_geom` the worker cannot report the
-// error and the parent waits forever (issue 16, item 1).
+// error and the parent waits forever.
 create_exception!(
     sempose._geom,
     InvalidInputError,

@@ -15,6 +15,8 @@ mod py_collision;
 mod py_geometry;
 mod py_metrics;
 mod py_render;
+#[cfg(feature = "testing")]
+mod py_testing;
 mod py_visibility;
 
 pub use convert::InvalidInputError;
@@ -29,5 +31,7 @@ fn sempose_geom_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     py_metrics::register(m)?;
     py_render::register(m)?;
     py_visibility::register(m)?;
+    #[cfg(feature = "testing")]
+    py_testing::register(m)?;
     Ok(())
 }

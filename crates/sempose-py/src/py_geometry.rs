@@ -1,6 +1,6 @@
 //! Bindings of `rotation` and `translation`.
 
-use crate::convert::{f64_array, f64_array_any_of, slice, to_py, Dim};
+use crate::convert::{array, f64_array, f64_array_any_of, slice, to_py, Dim};
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayMethods};
 use pyo3::prelude::*;
 use sempose_geom::{rotation, translation};
@@ -167,6 +167,21 @@ fn anchor_points<'py>(
     reshape2(py, pts.concat(), 2)
 }
 
+/// The first of `R (N, 3, 3)` float64 (`N ≥ 0`; NaN/Inf count as "not a rotation") that is not
+/// a rotation within `tol` (`max|RᵀR − I|`, `|det R − 1|` at most `tol`, `det R > 0`), as
+/// `(index, reason)`; `None` when all are. The one rotation rule of the core.
+#[pyfunction]
+fn first_non_rotation(
+    py: Python<'_>,
+    R: &Bound<'_, PyAny>,
+    tol: f64,
+) -> PyResult<Option<(usize, String)>> {
+    let a = array::<f64>(R, "R", &[Dim::AnyOrEmpty, Dim::Is(3), Dim::Is(3)], &["N"])?;
+    let r = slice(&a, "R")?;
+    py.detach(|| rotation::first_non_rotation(r, tol))
+        .map_err(to_py)
+}
+
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(rot6d_to_matrix, m)?)?;
     m.add_function(wrap_pyfunction!(matrix_to_rot6d_py, m)?)?;
@@ -176,6 +191,9 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(encode_translation, m)?)?;
     m.add_function(wrap_pyfunction!(decode_translation, m)?)?;
     m.add_function(wrap_pyfunction!(anchor_points, m)?)?;
+    m.add_function(wrap_pyfunction!(first_non_rotation, m)?)?;
     m.add("DEFAULT_FOCAL_REF", translation::DEFAULT_FOCAL_REF)?;
+    m.add("ROTATION_TOL", rotation::ROTATION_TOL)?;
+    m.add("EVAL_ROTATION_TOL", rotation::EVAL_ROTATION_TOL)?;
     Ok(())
 }

@@ -650,7 +650,5 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(auc_vocap, m)?)?;
     m.add_function(wrap_pyfunction!(auc_mean_recall, m)?)?;
     m.add_class::<ModelSet>()?;
-    m.add("ROTATION_TOL", metrics::ROTATION_TOL)?;
-    m.add("EVAL_ROTATION_TOL", metrics::EVAL_ROTATION_TOL)?;
     Ok(())
 }

@@ -2,17 +2,14 @@
 //! `sempose_geom::labels` (positive-sample assignment and targets).
 
 use crate::convert::{array, f64_array, invalid, slice, to_py, Dim};
-use numpy::{
-    IntoPyArray, PyArray1, PyArray2, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn,
-    PyUntypedArrayMethods,
-};
+use numpy::{IntoPyArray, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList, PyTuple};
 use sempose_geom::labels::{self, AssignParams, GroundTruth, Strategy};
 use sempose_geom::visibility::{self as vis, BoxMap, ImageView, MbdParams};
 
 #[allow(clippy::too_many_arguments)]
-fn mbd_params(
+pub(crate) fn mbd_params(
     small_box_area: usize,
     margin: f64,
     short_edge: usize,
@@ -42,7 +39,10 @@ fn mbd_params(
     Ok(p)
 }
 
-fn image_arg<'py>(obj: &Bound<'py, PyAny>, name: &str) -> PyResult<PyReadonlyArrayDyn<'py, u8>> {
+pub(crate) fn image_arg<'py>(
+    obj: &Bound<'py, PyAny>,
+    name: &str,
+) -> PyResult<PyReadonlyArrayDyn<'py, u8>> {
     array::<u8>(
         obj,
         name,
@@ -51,7 +51,7 @@ fn image_arg<'py>(obj: &Bound<'py, PyAny>, name: &str) -> PyResult<PyReadonlyArr
     )
 }
 
-fn boxes_arg<'py>(obj: &Bound<'py, PyAny>, name: &str) -> PyResult<Vec<[f64; 4]>> {
+pub(crate) fn boxes_arg<'py>(obj: &Bound<'py, PyAny>, name: &str) -> PyResult<Vec<[f64; 4]>> {
     // Finiteness is checked by the core so that the error names the box.
     let a = array::<f64>(obj, name, &[Dim::AnyOrEmpty, Dim::Is(4)], &["G", "4"])?;
     Ok(slice(&a, name)?
@@ -60,7 +60,7 @@ fn boxes_arg<'py>(obj: &Bound<'py, PyAny>, name: &str) -> PyResult<Vec<[f64; 4]>
         .collect())
 }
 
-fn maps_to_py<'py>(py: Python<'py>, maps: Vec<BoxMap>) -> PyResult<Bound<'py, PyList>> {
+pub(crate) fn maps_to_py<'py>(py: Python<'py>, maps: Vec<BoxMap>) -> PyResult<Bound<'py, PyList>> {
     let items: PyResult<Vec<Bound<'py, PyTuple>>> = maps
         .into_iter()
         .map(|m| {
@@ -80,14 +80,13 @@ fn maps_to_py<'py>(py: Python<'py>, maps: Vec<BoxMap>) -> PyResult<Bound<'py, Py
 
 /// Visibility maps of `boxes (G, 4)` (x1, y1, x2, y2 px) of `image (H, W, 3)` uint8:
 /// a list of `(x0, y0, map (h, w) float32)` box crops (the map is zero outside).
-/// `baseline`: run the implementation before the issue-18 speed work (same values; benchmarks).
 #[pyfunction]
 #[pyo3(signature = (image, boxes, *, small_box_area = vis::DEFAULT_SMALL_BOX_AREA,
     margin = vis::DEFAULT_MARGIN, short_edge = vis::DEFAULT_SHORT_EDGE,
     blur_ksize = vis::DEFAULT_BLUR_KSIZE, blur_sigma = vis::DEFAULT_BLUR_SIGMA,
     seed_step = vis::DEFAULT_SEED_STEP, passes = vis::DEFAULT_PASSES, alpha = vis::DEFAULT_ALPHA,
     k_base = vis::DEFAULT_K_BASE, k_area = vis::DEFAULT_K_AREA, fill_seed = vis::DEFAULT_FILL_SEED,
-    num_threads = 0, baseline = false))]
+    num_threads = 0))]
 #[allow(clippy::too_many_arguments)]
 fn visibility_maps<'py>(
     py: Python<'py>,
@@ -105,7 +104,6 @@ fn visibility_maps<'py>(
     k_area: usize,
     fill_seed: u64,
     num_threads: usize,
-    baseline: bool,
 ) -> PyResult<Bound<'py, PyList>> {
     let params = mbd_params(
         small_box_area,
@@ -127,13 +125,7 @@ fn visibility_maps<'py>(
     let maps = py
         .detach(|| {
             let view = ImageView::new(data, shape[0], shape[1], "image")?;
-            vis::with_threads(num_threads, || {
-                if baseline {
-                    vis::visibility_maps_baseline(&view, &bs, &params)
-                } else {
-                    vis::visibility_maps(&view, &bs, &params)
-                }
-            })?
+            vis::with_threads(num_threads, || vis::visibility_maps(&view, &bs, &params))?
         })
         .map_err(to_py)?;
     maps_to_py(py, maps)
@@ -230,148 +222,6 @@ fn visibility_maps_batch<'py>(
     let lists: PyResult<Vec<Bound<'py, PyList>>> =
         maps.into_iter().map(|m| maps_to_py(py, m)).collect();
     PyList::new(py, lists?)
-}
-
-/// Step 3 alone: bilinear resize (OpenCV convention, 8-bit fixed point) of `(h, w, c)` uint8.
-#[pyfunction]
-fn mbd_resize_u8<'py>(
-    py: Python<'py>,
-    image: &Bound<'py, PyAny>,
-    height: usize,
-    width: usize,
-) -> PyResult<Bound<'py, PyArrayDyn<u8>>> {
-    let a = array::<u8>(
-        image,
-        "image",
-        &[Dim::Any, Dim::Any, Dim::Any],
-        &["H", "W", "C"],
-    )?;
-    let sh = a.shape().to_vec();
-    if height == 0 || width == 0 {
-        return Err(invalid(format!(
-            "height, width: must be positive, got ({height}, {width})"
-        )));
-    }
-    let s = slice(&a, "image")?;
-    let out = py.detach(|| vis::resize_bilinear_u8(s, sh[0], sh[1], sh[2], height, width));
-    out.into_pyarray(py).reshape(vec![height, width, sh[2]])
-}
-
-/// Step 6's resize alone: bilinear resize (OpenCV convention) of an `(h, w)` float32 map.
-#[pyfunction]
-fn mbd_resize_f32<'py>(
-    py: Python<'py>,
-    map: &Bound<'py, PyAny>,
-    height: usize,
-    width: usize,
-) -> PyResult<Bound<'py, PyArray2<f32>>> {
-    let a = array::<f32>(map, "map", &[Dim::Any, Dim::Any], &["H", "W"])?;
-    let sh = a.shape().to_vec();
-    if height == 0 || width == 0 {
-        return Err(invalid(format!(
-            "height, width: must be positive, got ({height}, {width})"
-        )));
-    }
-    let s = slice(&a, "map")?;
-    let out = py.detach(|| vis::resize_bilinear_f32(s, sh[0], sh[1], height, width));
-    out.into_pyarray(py).reshape([height, width])
-}
-
-/// Step 3's blur alone: Gaussian blur of `(h, w, c)` uint8 (OpenCV 8-bit kernel, REFLECT_101).
-#[pyfunction]
-#[pyo3(signature = (image, ksize = vis::DEFAULT_BLUR_KSIZE, sigma = vis::DEFAULT_BLUR_SIGMA))]
-fn mbd_gaussian_blur<'py>(
-    py: Python<'py>,
-    image: &Bound<'py, PyAny>,
-    ksize: usize,
-    sigma: f64,
-) -> PyResult<Bound<'py, PyArrayDyn<u8>>> {
-    let a = array::<u8>(
-        image,
-        "image",
-        &[Dim::Any, Dim::Any, Dim::Any],
-        &["H", "W", "C"],
-    )?;
-    if ksize == 0 || ksize % 2 == 0 || !sigma.is_finite() {
-        return Err(invalid(format!(
-            "ksize: must be odd and positive with a finite sigma, got ksize={ksize}, sigma={sigma}"
-        )));
-    }
-    let sh = a.shape().to_vec();
-    let s = slice(&a, "image")?;
-    let out = py.detach(|| vis::gaussian_blur_u8(s, sh[0], sh[1], sh[2], ksize, sigma));
-    out.into_pyarray(py).reshape(sh)
-}
-
-/// OpenCV's `getGaussianKernel(ksize, sigma)` as used by the blur (float64 `(ksize,)`).
-#[pyfunction]
-#[pyo3(signature = (ksize = vis::DEFAULT_BLUR_KSIZE, sigma = vis::DEFAULT_BLUR_SIGMA))]
-fn mbd_gaussian_kernel(
-    py: Python<'_>,
-    ksize: usize,
-    sigma: f64,
-) -> PyResult<Bound<'_, PyArray1<f64>>> {
-    if ksize == 0 || ksize % 2 == 0 || !sigma.is_finite() {
-        return Err(invalid(format!(
-            "ksize: must be odd and positive with a finite sigma, got ksize={ksize}, sigma={sigma}"
-        )));
-    }
-    Ok(vis::gaussian_kernel(ksize, sigma).into_pyarray(py))
-}
-
-/// Step 4 alone: border seeds `(S, 2)` int64 as `(x, y)` of an `height × width` crop.
-#[pyfunction]
-#[pyo3(signature = (height, width, step = vis::DEFAULT_SEED_STEP))]
-fn mbd_border_seeds(
-    py: Python<'_>,
-    height: usize,
-    width: usize,
-    step: usize,
-) -> PyResult<Bound<'_, PyArray2<i64>>> {
-    if height == 0 || width == 0 || step == 0 {
-        return Err(invalid(format!(
-            "height, width, step: must be positive, got ({height}, {width}, {step})"
-        )));
-    }
-    let s: Vec<i64> = vis::border_seeds(height, width, step)
-        .into_iter()
-        .flat_map(|(x, y)| [x as i64, y as i64])
-        .collect();
-    let n = s.len() / 2;
-    s.into_pyarray(py).reshape([n, 2])
-}
-
-/// Step 5 alone: FastMBD distance `(h, w)` float64 of `image (h, w, 3)` uint8 from
-/// `seeds (S, 2)` int64 `(x, y)`, with `passes` passes and distance factor `factor` (α²/k).
-#[pyfunction]
-#[pyo3(signature = (image, seeds, factor, passes = vis::DEFAULT_PASSES))]
-fn mbd_distance<'py>(
-    py: Python<'py>,
-    image: &Bound<'py, PyAny>,
-    seeds: &Bound<'py, PyAny>,
-    factor: f64,
-    passes: usize,
-) -> PyResult<Bound<'py, PyArray2<f64>>> {
-    let a = image_arg(image, "image")?;
-    let sh = a.shape().to_vec();
-    let sd = array::<i64>(seeds, "seeds", &[Dim::AnyOrEmpty, Dim::Is(2)], &["S", "2"])?;
-    let ss = slice(&sd, "seeds")?;
-    let mut pts = Vec::with_capacity(ss.len() / 2);
-    for (i, c) in ss.chunks_exact(2).enumerate() {
-        if c[0] < 0 || c[1] < 0 || c[0] as usize >= sh[1] || c[1] as usize >= sh[0] {
-            return Err(invalid(format!(
-                "seeds[{i}]: ({}, {}) is outside the {}x{} image",
-                c[0], c[1], sh[1], sh[0]
-            )));
-        }
-        pts.push((c[0] as usize, c[1] as usize));
-    }
-    if !factor.is_finite() {
-        return Err(invalid(format!("factor: must be finite, got {factor}")));
-    }
-    let s = slice(&a, "image")?;
-    let out = py.detach(|| vis::fast_mbd(s, sh[0], sh[1], &pts, passes, factor));
-    out.into_pyarray(py).reshape([sh[0], sh[1]])
 }
 
 fn parse_maps<'py>(obj: &Bound<'py, PyAny>, g: usize) -> PyResult<Vec<BoxMap>> {
@@ -628,12 +478,6 @@ fn assign_targets_batch<'py>(
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(visibility_maps, m)?)?;
     m.add_function(wrap_pyfunction!(visibility_maps_batch, m)?)?;
-    m.add_function(wrap_pyfunction!(mbd_resize_u8, m)?)?;
-    m.add_function(wrap_pyfunction!(mbd_resize_f32, m)?)?;
-    m.add_function(wrap_pyfunction!(mbd_gaussian_blur, m)?)?;
-    m.add_function(wrap_pyfunction!(mbd_gaussian_kernel, m)?)?;
-    m.add_function(wrap_pyfunction!(mbd_border_seeds, m)?)?;
-    m.add_function(wrap_pyfunction!(mbd_distance, m)?)?;
     m.add_function(wrap_pyfunction!(assign_targets, m)?)?;
     m.add_function(wrap_pyfunction!(assign_targets_batch, m)?)?;
     let py = m.py();

@@ -1,7 +1,8 @@
-"""Minimum-barrier visibility maps of ground-truth boxes (Rust core, DESIGN §4).
+"""Minimum-barrier visibility maps of ground-truth boxes (Rust core; "Visibility and labels" in
+docs/design.md).
 
-The procedure and every constant are documented in ``crates/sempose-geom/src/visibility.rs``;
-:class:`MbdParams` exposes them with DESIGN §4's defaults (margin 0.05, short edge 150 px, 9×9
+The procedure and every constant are documented in ``crates/sempose-geom/src/visibility/mod.rs``;
+:class:`MbdParams` exposes them with their defaults (margin 0.05, short edge 150 px, 9×9
 Gaussian with σ from the kernel size (1.7), seeds every 3 px, 4 FastMBD passes, α = 0.1,
 k = 400 (·⌊hw/300²⌋ for large crops), boxes with ``(w+1)(h+1) <= 32²`` → all ones).
 
@@ -30,7 +31,7 @@ _D = _geom.VISIBILITY_DEFAULTS
 
 @dataclass(frozen=True)
 class MbdParams:
-    """Constants of the visibility procedure (defaults: DESIGN §4; see the module docstring)."""
+    """Constants of the visibility procedure (defaults: see the module docstring)."""
 
     small_box_area: int = int(_D["small_box_area"])
     margin: float = float(_D["margin"])

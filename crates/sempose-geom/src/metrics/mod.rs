@@ -1,4 +1,5 @@
-//! Pose metrics with bop_toolkit semantics (DESIGN §5), batched over pose pairs.
+//! Pose metrics with bop_toolkit semantics ("Metrics and protocols" in docs/design.md), batched
+//! over pose pairs.
 //!
 //! - [`pose_errors`]: ADD, ADD-S, MSSD, MSPD, 2D reprojection, rotation and translation
 //!   errors. Poses map model to camera coordinates, `x_cam = R x + t`; millimetres.
@@ -24,10 +25,5 @@ pub use pose_errors::{
 pub use recall::{auc_mean_recall, auc_vocap, recall};
 pub use symmetry::{symmetry_transforms, Symmetry};
 
-/// Tolerance of the rotation check on `R_est`/`R_gt`: `max|RᵀR − I| ≤ tol` and
-/// `|det R − 1| ≤ tol`. The model-frame k-d tree of ADD-S relies on `R⁻¹ = Rᵀ`.
-pub const ROTATION_TOL: f64 = 1e-4;
-
-/// Default tolerance of the evaluation path (real BOP GT and results, orthonormal to about
-/// 1e-2): anything further than this from SO(3), or with `det R ≤ 0`, is not a rotation.
-pub const EVAL_ROTATION_TOL: f64 = 0.1;
+// The rotation rule and its tolerances live with the rotations (one place for every check).
+pub use crate::rotation::{EVAL_ROTATION_TOL, ROTATION_TOL};

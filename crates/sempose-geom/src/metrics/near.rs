@@ -12,19 +12,16 @@
 use super::model_set::ModelSet;
 use super::pose_errors::{Pose, PosePairs};
 use crate::error::{GeomError, Result};
+use crate::rotation::RotationDefect;
 use kiddo::immutable::float::kdtree::ImmutableKdTree;
 use kiddo::SquaredEuclidean;
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::Vector3;
 use rayon::prelude::*;
 
 type PosedTree = ImmutableKdTree<f64, u32, 3, 32>;
 
 /// `max|RᵀR − I|` below which the model-frame tree of [`ModelSet::add_s`] is used.
 pub const EXACT_TOL: f64 = 1e-9;
-
-fn orthonormal_defect(r: &Matrix3<f64>) -> f64 {
-    (r.transpose() * r - Matrix3::identity()).abs().max()
-}
 
 fn add_s_posed(points: &[Vector3<f64>], e: &Pose, g: &Pose) -> f64 {
     let posed: Vec<[f64; 3]> = points
@@ -61,7 +58,7 @@ pub fn add_s_as_given(set: &ModelSet, model_index: &[i64], pairs: &PosePairs) ->
     let exact: Vec<bool> = pairs
         .est
         .iter()
-        .map(|p| orthonormal_defect(&p.r) <= EXACT_TOL)
+        .map(|p| RotationDefect::of(&p.r).orthonormality <= EXACT_TOL)
         .collect();
     let mut out = vec![0.0; n];
     let fast: Vec<usize> = (0..n).filter(|&i| exact[i]).collect();

@@ -1,9 +1,8 @@
 //! Validated batches of pose pairs, per-sample intrinsics, and the pose-only errors
 //! (rotation error in degrees, translation error in mm).
 
-use super::ROTATION_TOL;
 use crate::error::{check_finite, rows_of, GeomError, Result};
-use crate::rotation::{is_rotation, matrix_from_row_major};
+use crate::rotation::{check_rotation, check_tolerance, matrix_from_row_major, ROTATION_TOL};
 use crate::translation::Intrinsics;
 use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;
@@ -22,16 +21,9 @@ pub struct PosePairs {
     pub gt: Vec<Pose>,
 }
 
-/// Checks a rotation tolerance argument: finite and in `[0, 0.5]`.
+/// Checks a rotation tolerance argument `rot_tol`: finite and in `[0, 0.5]`.
 pub fn check_rotation_tol(tol: f64) -> Result<()> {
-    if tol.is_finite() && (0.0..=0.5).contains(&tol) {
-        Ok(())
-    } else {
-        Err(GeomError::invalid(
-            "rot_tol",
-            format!("must be a finite number in [0, 0.5], got {tol}"),
-        ))
-    }
+    check_tolerance("rot_tol", tol)
 }
 
 /// `(B, 3, 3)` rotations, each with `max|RᵀR − I| ≤ tol`, `|det R − 1| ≤ tol` and `det R > 0`.
@@ -47,19 +39,7 @@ fn rotations_within(name: &str, r: &[f64], tol: f64) -> Result<Vec<Matrix3<f64>>
     (0..n)
         .map(|i| {
             let m = matrix_from_row_major(&r[i * 9..i * 9 + 9]);
-            if is_rotation(&m, tol) && m.determinant() > 0.0 {
-                Ok(m)
-            } else {
-                Err(GeomError::degenerate(
-                    name,
-                    i,
-                    format!(
-                        "not a rotation matrix within {tol:.0e} (max|R^T R - I| = {:.3e}, det = {:.6})",
-                        (m.transpose() * m - Matrix3::identity()).abs().max(),
-                        m.determinant()
-                    ),
-                ))
-            }
+            check_rotation(&m, tol, name, i).map(|()| m)
         })
         .collect()
 }

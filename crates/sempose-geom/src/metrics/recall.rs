@@ -1,4 +1,5 @@
-//! Recall at thresholds and the two AUC variants of DESIGN §5.
+//! Recall at thresholds and the two AUC variants (VOCap and mean recall; "Metrics and protocols"
+//! in docs/design.md).
 //!
 //! Errors may be `+inf` (a missed target counts as an error of `+inf`), never NaN or
 //! negative. An estimate is correct when its error is **strictly below** the threshold.

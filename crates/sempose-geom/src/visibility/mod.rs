@@ -1,5 +1,5 @@
-//! Minimum-barrier visibility maps of ground-truth boxes (DESIGN §4, paper Sec. 3.4,
-//! the FastMBD procedure as RADet parameterises it). High values mean "visible object".
+//! Minimum-barrier visibility maps of ground-truth boxes (paper Sec. 3.4, the FastMBD procedure
+//! as RADet parameterises it; "Visibility and labels" in docs/design.md). High values mean "visible object".
 //!
 //! For one box of an RGB image (row-major `(H, W, 3)` `u8`):
 //! 1. The box is rounded outwards to whole pixels and clipped to the image: columns
@@ -30,7 +30,8 @@
 //! full-image map is this crop pasted into zeros. Boxes run in parallel (rayon), and so do all
 //! boxes of all images in [`visibility_maps_batch`].
 
-pub(crate) mod baseline;
+#[cfg(feature = "testing")]
+pub mod baseline;
 mod blur;
 mod mbd;
 mod resize;
@@ -73,7 +74,7 @@ pub const DEFAULT_FILL_SEED: u64 = 0;
 /// Initial distance of unreached pixels.
 pub const INITIAL_DISTANCE: f64 = 255.0;
 
-/// Every constant of the procedure (module docs); `Default` gives DESIGN §4's values.
+/// Every constant of the procedure (module docs); `Default` gives the values listed there.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MbdParams {
     pub small_box_area: usize,
@@ -366,7 +367,8 @@ pub fn resized_size(ch: usize, cw: usize, short_edge: usize) -> (usize, usize) {
 }
 
 /// The box `pb` with `mx` / `my` margin pixels on each side (step 2), row-major `(ch, cw, 3)`;
-/// pixels outside the image take `fill`.
+/// pixels outside the image take `fill`. (The fast path crops into reused memory.)
+#[cfg(any(test, feature = "testing"))]
 fn margin_crop(img: &ImageView<'_>, pb: &PixelBox, mx: usize, my: usize, fill: [u8; 3]) -> Vec<u8> {
     let mut crop = Vec::new();
     margin_crop_into(img, pb, mx, my, fill, &mut crop);
@@ -558,21 +560,6 @@ pub fn visibility_maps(
     Ok(pbs
         .into_par_iter()
         .map(|pb| box_map(img, pb, params))
-        .collect())
-}
-
-/// [`visibility_maps`] by the implementation before the issue-18 speed work (the same values,
-/// bit for bit): the baseline that benchmarks time in the same run.
-pub fn visibility_maps_baseline(
-    img: &ImageView<'_>,
-    boxes: &[[f64; 4]],
-    params: &MbdParams,
-) -> Result<Vec<BoxMap>> {
-    params.validate()?;
-    let pbs = pixel_boxes(img, boxes)?;
-    Ok(pbs
-        .into_par_iter()
-        .map(|pb| baseline::box_map(img, pb, params))
         .collect())
 }
 

@@ -237,7 +237,7 @@ fn u8_coords(w: usize, dw: usize, c: usize) -> Vec<(usize, usize, i32, i32)> {
 
 /// How many values of a row the AVX2 horizontal step computes when resizing rows of `w`
 /// pixels of `c` channels to `dw` (`None` without AVX2).
-#[cfg(all(test, target_arch = "x86_64"))]
+#[cfg(all(test, feature = "testing", target_arch = "x86_64"))]
 pub(super) fn avx2_coverage(w: usize, c: usize, dw: usize) -> Option<usize> {
     let hb = HBlocks::for_coords(&u8_coords(w, dw, c), c, dw * c, w * c)?;
     Some(dw * c - hb.rest.len())

@@ -1,5 +1,6 @@
-//! Copy of `visibility::blur` as of commit adbf14b (before the issue-18 speed work): the
-//! baseline that benchmarks time in the same run and that the tests compare the fast path with.
+//! Copy of `visibility::blur` as of commit adbf14b (before the speed work on the per-box path):
+//! the baseline that benchmarks time in the same run and that the tests compare the fast path
+//! with.
 
 //! Step 3: OpenCV's 8-bit Gaussian blur (bit-exact, `BORDER_REFLECT_101`).
 

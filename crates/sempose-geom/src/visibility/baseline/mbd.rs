@@ -1,5 +1,6 @@
-//! Copy of `visibility::mbd` as of commit adbf14b (before the issue-18 speed work): the
-//! baseline that benchmarks time in the same run and that the tests compare the fast path with.
+//! Copy of `visibility::mbd` as of commit adbf14b (before the speed work on the per-box path):
+//! the baseline that benchmarks time in the same run and that the tests compare the fast path
+//! with.
 
 //! Steps 4–5: border seeds and FastMBD.
 

@@ -1,22 +1,39 @@
-//! The per-box path before the issue-18 speed work (commit adbf14b), kept verbatim: the
-//! baseline that `benchmarks/bench_visibility.py` times in the same run, and the reference
-//! that the tests compare the fast path with (bit for bit).
+//! The per-box path as it was before its speed work (commit adbf14b), kept verbatim (less the
+//! functions that path never called): the baseline that `benchmarks/bench_visibility.py` times in the same run, and the reference
+//! that the tests compare the fast path with (bit for bit). Only with the `testing` feature
+//! (tests, benchmarks, the dev build's `sempose._geom._testing`), never in the wheel.
 
-// Verbatim copies: only the functions of the per-box path are used.
-#![allow(dead_code)]
-
-pub(super) mod blur;
-pub(super) mod mbd;
-pub(super) mod resize;
+mod blur;
+mod mbd;
+mod resize;
 #[cfg(test)]
-pub(super) mod v1;
-
-use super::{fill_colour, margin_crop, resized_size, BoxMap, ImageView, MbdParams, PixelBox};
+mod tests;
 #[cfg(test)]
-pub(super) use mbd::fast_mbd;
+mod v1;
+
+use super::{
+    fill_colour, margin_crop, pixel_boxes, resized_size, BoxMap, ImageView, MbdParams, PixelBox,
+};
+use crate::error::Result;
+use rayon::prelude::*;
+
+/// [`super::visibility_maps`] by the implementation before the speed work (the same values,
+/// bit for bit): the baseline that benchmarks time in the same run.
+pub fn visibility_maps(
+    img: &ImageView<'_>,
+    boxes: &[[f64; 4]],
+    params: &MbdParams,
+) -> Result<Vec<BoxMap>> {
+    params.validate()?;
+    let pbs = pixel_boxes(img, boxes)?;
+    Ok(pbs
+        .into_par_iter()
+        .map(|pb| box_map(img, pb, params))
+        .collect())
+}
 
 /// Visibility map of one box (already validated as `pb`) by the previous implementation.
-pub(super) fn box_map(img: &ImageView<'_>, pb: PixelBox, params: &MbdParams) -> BoxMap {
+fn box_map(img: &ImageView<'_>, pb: PixelBox, params: &MbdParams) -> BoxMap {
     let (w, h) = (pb.width(), pb.height());
     if (w + 1) * (h + 1) <= params.small_box_area {
         return BoxMap {

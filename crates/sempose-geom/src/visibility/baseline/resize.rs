@@ -1,5 +1,6 @@
-//! Copy of `visibility::resize` as of commit adbf14b (before the issue-18 speed work): the
-//! baseline that benchmarks time in the same run and that the tests compare the fast path with.
+//! Copy of `visibility::resize` as of commit adbf14b (before the speed work on the per-box path):
+//! the baseline that benchmarks time in the same run and that the tests compare the fast path
+//! with.
 
 //! Step 3: bilinear resizes with OpenCV's `INTER_LINEAR` convention (8-bit fixed point for
 //! `u8` images, float for the distance map).
@@ -142,9 +143,4 @@ pub fn resize_bilinear_f32_window(
         }
     }
     out
-}
-
-/// Full bilinear resize of an `f32` map (see [`resize_bilinear_f32_window`]).
-pub fn resize_bilinear_f32(src: &[f32], h: usize, w: usize, dh: usize, dw: usize) -> Vec<f32> {
-    resize_bilinear_f32_window(src, h, w, dh, dw, 0..dh, 0..dw)
 }
