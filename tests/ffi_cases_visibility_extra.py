@@ -7,6 +7,11 @@ import numpy as np
 from sempose import _geom as g
 
 MAP = np.linspace(0.0, 1.0, 12, dtype=np.float32).reshape(3, 4)
+IMG = np.zeros((20, 30, 3), np.uint8)
+BOXES = np.array([[2.0, 2.0, 18.0, 15.0], [0.0, 1.0, 30.0, 20.0]])
+
+# No box at all is valid (no map).
+VALID = {"visibility_maps_baseline": (g._testing.visibility_maps_baseline, (IMG, BOXES), {}, {"1:empty"})}
 
 CASES = {
     "mbd_resize_f32": [

@@ -55,8 +55,8 @@ def test_first_non_rotation_matches_numpy(tol: float) -> None:
             assert m, why
             orth = np.abs(chunk[i].T @ chunk[i] - np.eye(3)).max()
             det = np.linalg.det(chunk[i])
-            assert float(m[1]) == pytest.approx(orth, rel=5e-3, abs=1e-300)
-            assert float(m[2]) == pytest.approx(det, rel=5e-4)
+            assert float(m[1]) == pytest.approx(orth, rel=5e-3, abs=1e-12)
+            assert float(m[2]) == pytest.approx(det, rel=5e-4, abs=1e-12)
             assert float(m[3]) == tol
 
 

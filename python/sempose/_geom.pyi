@@ -250,7 +250,7 @@ def assign_targets_batch(
 # --- py_testing.rs: test and benchmark scaffolding (only in a `--features testing` build) ---
 # At run time `_testing` is a submodule (`from sempose._geom import _testing`, or
 # `import sempose._geom._testing`); a one-file stub cannot declare a submodule, so its
-# functions are typed as the static methods of a stand-in class (allowlisted for stubtest).
+# functions are typed as the static methods of a stand-in class (stubtest checks neither).
 @_final
 class _TestingModule:
     @staticmethod

@@ -200,11 +200,6 @@ pub fn geodesic_angle(a: &Matrix3<f64>, b: &Matrix3<f64>) -> f64 {
     c.clamp(-1.0, 1.0).acos()
 }
 
-/// Whether `r` is a rotation within `tol` ([`RotationDefect::within`]).
-pub fn is_rotation(r: &Matrix3<f64>, tol: f64) -> bool {
-    RotationDefect::of(r).within(tol)
-}
-
 /// `(N, 6)` → `(N, 3, 3)`; degenerate rows are an error naming the row.
 pub fn rot6d_to_matrix_batch(r6: &[f64], name: &str) -> Result<Vec<f64>> {
     let n = rows_of(name, r6, 6, "(N, 6)")?;
@@ -319,7 +314,7 @@ mod tests {
     fn six_d_orthogonalises() {
         let v = [2.0, 0.0, 0.0, 1.0, 3.0, 0.0];
         let r = rot6d_to_matrix(&v, "r6d", 0).unwrap();
-        assert!(is_rotation(&r, 1e-12));
+        assert!(RotationDefect::of(&r).within(1e-12));
         assert!((r - Matrix3::identity()).abs().max() < 1e-12);
     }
 

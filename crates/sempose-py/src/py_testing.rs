@@ -217,6 +217,11 @@ pub fn register(parent: &Bound<'_, PyModule>) -> PyResult<()> {
     // how the extension was initialised.
     let name = "sempose._geom._testing";
     let m = PyModule::new(py, name)?;
+    m.add(
+        "__doc__",
+        "Test and benchmark scaffolding of the dev build (`--features testing`), not in the wheel: \
+         the visibility baseline and the MBD steps one at a time.",
+    )?;
     m.add_function(wrap_pyfunction!(visibility_maps_baseline, &m)?)?;
     m.add_function(wrap_pyfunction!(mbd_resize_u8, &m)?)?;
     m.add_function(wrap_pyfunction!(mbd_resize_f32, &m)?)?;

@@ -13,6 +13,7 @@
 //! `(R_g R_s, R_g t_s + t_g)`.
 
 use crate::error::{check_finite, rows_of, GeomError, Result};
+use crate::rotation::RotationDefect;
 use nalgebra::{Matrix3, Vector3};
 
 /// Tolerance of the rotation and last-row checks of a symmetry transform (models_info
@@ -78,11 +79,15 @@ pub fn parse_symmetries(name: &str, data: &[f64]) -> Result<Vec<Symmetry>> {
                     format!("last row must be (0, 0, 0, 1), got {:?}", &m[12..16]),
                 ));
             }
-            if !crate::rotation::is_rotation(&r, SYMMETRY_TOL) {
+            let d = RotationDefect::of(&r);
+            if !d.within(SYMMETRY_TOL) {
                 return Err(GeomError::degenerate(
                     name,
                     i,
-                    format!("upper-left 3×3 is not a rotation within {SYMMETRY_TOL:.0e}"),
+                    format!(
+                        "upper-left 3×3 is not a rotation ({})",
+                        d.describe(SYMMETRY_TOL)
+                    ),
                 ));
             }
             Ok(Symmetry {
