@@ -7,23 +7,36 @@ import numpy as np
 from sempose import _geom as g
 
 MAP = np.linspace(0.0, 1.0, 12, dtype=np.float32).reshape(3, 4)
+IMG = np.zeros((20, 30, 3), np.uint8)
+BOXES = np.array([[2.0, 2.0, 18.0, 15.0], [0.0, 1.0, 30.0, 20.0]])
+
+# No box at all is valid (no map).
+VALID = {"visibility_maps_baseline": (g._testing.visibility_maps_baseline, (IMG, BOXES), {}, {"1:empty"})}
 
 CASES = {
     "mbd_resize_f32": [
-        ("dtype", lambda: g.mbd_resize_f32(MAP.astype(np.float64), 6, 8), r"map: expected dtype float32"),
-        ("shape", lambda: g.mbd_resize_f32(MAP[None], 6, 8), r"map: expected shape \(H, W\)"),
+        (
+            "dtype",
+            lambda: g._testing.mbd_resize_f32(MAP.astype(np.float64), 6, 8),
+            r"map: expected dtype float32",
+        ),
+        ("shape", lambda: g._testing.mbd_resize_f32(MAP[None], 6, 8), r"map: expected shape \(H, W\)"),
         (
             "layout",
-            lambda: g.mbd_resize_f32(MAP[:, ::2], 6, 8),
+            lambda: g._testing.mbd_resize_f32(MAP[:, ::2], 6, 8),
             r"map: array of shape \[3, 2\] is not C-contiguous",
         ),
-        ("empty", lambda: g.mbd_resize_f32(np.zeros((0, 4), np.float32), 6, 8), r"map: expected shape"),
-        ("value", lambda: g.mbd_resize_f32(MAP, 0, 8), r"height, width: must be positive"),
+        (
+            "empty",
+            lambda: g._testing.mbd_resize_f32(np.zeros((0, 4), np.float32), 6, 8),
+            r"map: expected shape",
+        ),
+        ("value", lambda: g._testing.mbd_resize_f32(MAP, 0, 8), r"height, width: must be positive"),
     ],
     "mbd_gaussian_kernel": [
-        ("value", lambda: g.mbd_gaussian_kernel(4, 1.0), r"ksize: must be odd and positive"),
-        ("value", lambda: g.mbd_gaussian_kernel(0, 1.0), r"ksize: must be odd"),
-        ("nan", lambda: g.mbd_gaussian_kernel(9, float("nan")), r"sigma=NaN"),
+        ("value", lambda: g._testing.mbd_gaussian_kernel(4, 1.0), r"ksize: must be odd and positive"),
+        ("value", lambda: g._testing.mbd_gaussian_kernel(0, 1.0), r"ksize: must be odd"),
+        ("nan", lambda: g._testing.mbd_gaussian_kernel(9, float("nan")), r"sigma=NaN"),
     ],
 }
 
