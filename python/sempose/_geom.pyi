@@ -11,6 +11,13 @@ __version__: str
 
 class InvalidInputError(ValueError): ...
 
+# Limits of every size and count argument (crates/sempose-py/src/convert.rs), checked before
+# anything is allocated; beyond them, or negative, a binding raises InvalidInputError naming the
+# argument: image and map sides (height, width, stride, seed step) 1..32768 px; at most 2**28
+# elements in one created array (anchor points x 2, height x width); num_threads 0..1024 (0: the
+# global pool); short_edge 2..4096; blur_ksize / ksize 1..1023 (odd); passes 0..1000;
+# small_box_area 0..2**28, k_area 1..2**28.
+
 # --- py_geometry.rs: rotation and translation coding, the rotation rule ----------------------
 DEFAULT_FOCAL_REF: float
 ROTATION_TOL: float

@@ -166,3 +166,96 @@ pub fn f64_array_any_of<'py>(
 pub fn slice<'a, T: Element>(a: &'a PyReadonlyArrayDyn<'_, T>, name: &str) -> PyResult<&'a [T]> {
     a.as_slice().map_err(|e| invalid(format!("{name}: {e}")))
 }
+
+// -- sizes and counts -------------------------------------------------------------------------
+//
+// Every size or count a binding takes has a documented upper limit (`_geom.pyi`), checked
+// before anything is allocated, so that a huge value raises `InvalidInputError` naming the
+// argument instead of aborting the interpreter on a failed allocation.
+
+/// Largest image side or map side (px) a binding takes.
+pub const MAX_SIDE: usize = 32768;
+/// Most elements (pixels × channels, points) one array a binding creates may have.
+pub const MAX_ELEMENTS: usize = 1 << 28;
+/// Most threads a binding starts (`num_threads`; 0 = the global pool).
+pub const MAX_THREADS: usize = 1024;
+/// Largest Gaussian kernel side (`blur_ksize`, `ksize`).
+pub const MAX_KSIZE: usize = 1023;
+/// Largest side the visibility maps are resized to (`short_edge`).
+pub const MAX_SHORT_EDGE: usize = 4096;
+/// Most FastMBD passes (`passes`).
+pub const MAX_PASSES: usize = 1000;
+
+/// A size or count argument as Python gave it. A plain `usize` argument raises `OverflowError`
+/// without the argument's name for a negative or huge int; this one keeps the value (saturated
+/// to the `i64` range) so that [`Size::check`] names it.
+#[derive(Clone, Copy, Debug)]
+pub struct Size(pub i64);
+
+impl Size {
+    /// `value` as a default of a `#[pyo3(signature)]`.
+    pub const fn of(value: usize) -> Size {
+        Size(value as i64)
+    }
+
+    /// The value when it lies in `min..=max`, else `InvalidInputError` naming `name`.
+    pub fn check(self, name: &str, min: usize, max: usize) -> PyResult<usize> {
+        let v = self.0;
+        if v < 0 || (v as u64) < min as u64 || (v as u64) > max as u64 {
+            let shown = match v {
+                i64::MAX => "a number beyond 2**63".to_string(),
+                i64::MIN => "a number below -2**63".to_string(),
+                _ => v.to_string(),
+            };
+            return Err(invalid(format!(
+                "{name}: must be an integer in {min}..{max}, got {shown}"
+            )));
+        }
+        Ok(v as usize)
+    }
+}
+
+impl<'a, 'py> FromPyObject<'a, 'py> for Size {
+    type Error = PyErr;
+
+    fn extract(obj: pyo3::Borrowed<'a, 'py, PyAny>) -> PyResult<Self> {
+        match obj.extract::<i64>() {
+            Ok(v) => Ok(Size(v)),
+            Err(e) if e.is_instance_of::<pyo3::exceptions::PyOverflowError>(obj.py()) => {
+                let negative = obj.lt(0i64)?;
+                Ok(Size(if negative { i64::MIN } else { i64::MAX }))
+            }
+            // a TypeError: pyo3 adds the argument's name
+            Err(e) => Err(e),
+        }
+    }
+}
+
+/// `num_threads` checked against [`MAX_THREADS`].
+pub fn threads(n: Size) -> PyResult<usize> {
+    n.check("num_threads", 0, MAX_THREADS)
+}
+
+/// The product of `dims` when it is at most `limit`, else `InvalidInputError` naming `name`
+/// (no overflow: the product is computed with checked arithmetic).
+pub fn check_elements(name: &str, dims: &[usize], limit: usize) -> PyResult<usize> {
+    let total = dims.iter().try_fold(1usize, |acc, &d| acc.checked_mul(d));
+    match total {
+        Some(n) if n <= limit => Ok(n),
+        _ => Err(invalid(format!(
+            "{name}: {dims:?} would make more than {limit} elements"
+        ))),
+    }
+}
+
+/// Makes sure `n` elements of `T` can be allocated: `InvalidInputError` naming `name` when the
+/// memory is not there (an infallible allocation would abort the interpreter).
+pub fn ensure_alloc<T>(name: &str, n: usize) -> PyResult<()> {
+    let mut probe: Vec<T> = Vec::new();
+    probe.try_reserve_exact(n).map_err(|_| {
+        invalid(format!(
+            "{name}: cannot allocate {n} elements ({} bytes each): not enough memory",
+            std::mem::size_of::<T>()
+        ))
+    })
+}

@@ -1,6 +1,9 @@
 //! Bindings of `rotation` and `translation`.
 
-use crate::convert::{array, f64_array, f64_array_any_of, slice, to_py, Dim};
+use crate::convert::{
+    array, check_elements, ensure_alloc, f64_array, f64_array_any_of, slice, to_py, Dim, Size,
+    MAX_ELEMENTS, MAX_SIDE,
+};
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayMethods};
 use pyo3::prelude::*;
 use sempose_geom::{rotation, translation};
@@ -153,16 +156,19 @@ fn decode_translation<'py>(
 #[pyfunction]
 fn anchor_points<'py>(
     py: Python<'py>,
-    height: i64,
-    width: i64,
-    stride: i64,
+    height: Size,
+    width: Size,
+    stride: Size,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
-    if height <= 0 || width <= 0 || stride <= 0 {
-        return Err(crate::convert::invalid(format!(
-            "anchor_points: height, width and stride must be positive, got ({height}, {width}, {stride})"
-        )));
-    }
-    let (height, width, stride) = (height as usize, width as usize, stride as usize);
+    let height = height.check("height", 1, MAX_SIDE)?;
+    let width = width.check("width", 1, MAX_SIDE)?;
+    let stride = stride.check("stride", 1, MAX_SIDE)?;
+    let n = check_elements(
+        "anchor_points",
+        &[height.div_ceil(stride), width.div_ceil(stride), 2],
+        MAX_ELEMENTS,
+    )?;
+    ensure_alloc::<f64>("anchor_points", 2 * n)?; // the points and their flat copy
     let pts = translation::anchor_points(height, width, stride);
     reshape2(py, pts.concat(), 2)
 }

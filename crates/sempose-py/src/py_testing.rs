@@ -5,7 +5,10 @@
 //!
 //! Importable as `from sempose._geom import _testing` and as `import sempose._geom._testing`.
 
-use crate::convert::{array, invalid, slice, to_py, Dim};
+use crate::convert::{
+    array, check_elements, invalid, slice, threads, to_py, Dim, Size, MAX_ELEMENTS, MAX_KSIZE,
+    MAX_PASSES, MAX_SIDE,
+};
 use crate::py_visibility::{boxes_arg, image_arg, maps_to_py, mbd_params};
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
@@ -15,30 +18,31 @@ use sempose_geom::visibility::{self as vis, ImageView};
 /// `sempose._geom.visibility_maps` by the implementation before the speed work (the same maps,
 /// bit for bit): the baseline that `benchmarks/bench_visibility.py` times in the same run.
 #[pyfunction]
-#[pyo3(signature = (image, boxes, *, small_box_area = vis::DEFAULT_SMALL_BOX_AREA,
-    margin = vis::DEFAULT_MARGIN, short_edge = vis::DEFAULT_SHORT_EDGE,
-    blur_ksize = vis::DEFAULT_BLUR_KSIZE, blur_sigma = vis::DEFAULT_BLUR_SIGMA,
-    seed_step = vis::DEFAULT_SEED_STEP, passes = vis::DEFAULT_PASSES, alpha = vis::DEFAULT_ALPHA,
-    k_base = vis::DEFAULT_K_BASE, k_area = vis::DEFAULT_K_AREA, fill_seed = vis::DEFAULT_FILL_SEED,
-    num_threads = 0))]
+#[pyo3(signature = (image, boxes, *, small_box_area = Size::of(vis::DEFAULT_SMALL_BOX_AREA),
+    margin = vis::DEFAULT_MARGIN, short_edge = Size::of(vis::DEFAULT_SHORT_EDGE),
+    blur_ksize = Size::of(vis::DEFAULT_BLUR_KSIZE), blur_sigma = vis::DEFAULT_BLUR_SIGMA,
+    seed_step = Size::of(vis::DEFAULT_SEED_STEP), passes = Size::of(vis::DEFAULT_PASSES), alpha = vis::DEFAULT_ALPHA,
+    k_base = vis::DEFAULT_K_BASE, k_area = Size::of(vis::DEFAULT_K_AREA), fill_seed = vis::DEFAULT_FILL_SEED,
+    num_threads = Size(0)))]
 #[allow(clippy::too_many_arguments)]
 fn visibility_maps_baseline<'py>(
     py: Python<'py>,
     image: &Bound<'py, PyAny>,
     boxes: &Bound<'py, PyAny>,
-    small_box_area: usize,
+    small_box_area: Size,
     margin: f64,
-    short_edge: usize,
-    blur_ksize: usize,
+    short_edge: Size,
+    blur_ksize: Size,
     blur_sigma: f64,
-    seed_step: usize,
-    passes: usize,
+    seed_step: Size,
+    passes: Size,
     alpha: f64,
     k_base: f64,
-    k_area: usize,
+    k_area: Size,
     fill_seed: u64,
-    num_threads: usize,
+    num_threads: Size,
 ) -> PyResult<Bound<'py, PyList>> {
+    let num_threads = threads(num_threads)?;
     let params = mbd_params(
         small_box_area,
         margin,
@@ -72,8 +76,8 @@ fn visibility_maps_baseline<'py>(
 fn mbd_resize_u8<'py>(
     py: Python<'py>,
     image: &Bound<'py, PyAny>,
-    height: usize,
-    width: usize,
+    height: Size,
+    width: Size,
 ) -> PyResult<Bound<'py, PyArrayDyn<u8>>> {
     let a = array::<u8>(
         image,
@@ -82,11 +86,9 @@ fn mbd_resize_u8<'py>(
         &["H", "W", "C"],
     )?;
     let sh = a.shape().to_vec();
-    if height == 0 || width == 0 {
-        return Err(invalid(format!(
-            "height, width: must be positive, got ({height}, {width})"
-        )));
-    }
+    let height = height.check("height", 1, MAX_SIDE)?;
+    let width = width.check("width", 1, MAX_SIDE)?;
+    check_elements("height, width", &[height, width, sh[2]], MAX_ELEMENTS)?;
     let s = slice(&a, "image")?;
     let out = py.detach(|| vis::resize_bilinear_u8(s, sh[0], sh[1], sh[2], height, width));
     out.into_pyarray(py).reshape(vec![height, width, sh[2]])
@@ -97,16 +99,14 @@ fn mbd_resize_u8<'py>(
 fn mbd_resize_f32<'py>(
     py: Python<'py>,
     map: &Bound<'py, PyAny>,
-    height: usize,
-    width: usize,
+    height: Size,
+    width: Size,
 ) -> PyResult<Bound<'py, PyArray2<f32>>> {
     let a = array::<f32>(map, "map", &[Dim::Any, Dim::Any], &["H", "W"])?;
     let sh = a.shape().to_vec();
-    if height == 0 || width == 0 {
-        return Err(invalid(format!(
-            "height, width: must be positive, got ({height}, {width})"
-        )));
-    }
+    let height = height.check("height", 1, MAX_SIDE)?;
+    let width = width.check("width", 1, MAX_SIDE)?;
+    check_elements("height, width", &[height, width], MAX_ELEMENTS)?;
     let s = slice(&a, "map")?;
     let out = py.detach(|| vis::resize_bilinear_f32(s, sh[0], sh[1], height, width));
     out.into_pyarray(py).reshape([height, width])
@@ -114,11 +114,11 @@ fn mbd_resize_f32<'py>(
 
 /// Step 3's blur alone: Gaussian blur of `(h, w, c)` uint8 (OpenCV 8-bit kernel, REFLECT_101).
 #[pyfunction]
-#[pyo3(signature = (image, ksize = vis::DEFAULT_BLUR_KSIZE, sigma = vis::DEFAULT_BLUR_SIGMA))]
+#[pyo3(signature = (image, ksize = Size::of(vis::DEFAULT_BLUR_KSIZE), sigma = vis::DEFAULT_BLUR_SIGMA))]
 fn mbd_gaussian_blur<'py>(
     py: Python<'py>,
     image: &Bound<'py, PyAny>,
-    ksize: usize,
+    ksize: Size,
     sigma: f64,
 ) -> PyResult<Bound<'py, PyArrayDyn<u8>>> {
     let a = array::<u8>(
@@ -127,7 +127,8 @@ fn mbd_gaussian_blur<'py>(
         &[Dim::Any, Dim::Any, Dim::Any],
         &["H", "W", "C"],
     )?;
-    if ksize == 0 || ksize % 2 == 0 || !sigma.is_finite() {
+    let ksize = ksize.check("ksize", 1, MAX_KSIZE)?;
+    if ksize % 2 == 0 || !sigma.is_finite() {
         return Err(invalid(format!(
             "ksize: must be odd and positive with a finite sigma, got ksize={ksize}, sigma={sigma}"
         )));
@@ -140,13 +141,14 @@ fn mbd_gaussian_blur<'py>(
 
 /// OpenCV's `getGaussianKernel(ksize, sigma)` as used by the blur (float64 `(ksize,)`).
 #[pyfunction]
-#[pyo3(signature = (ksize = vis::DEFAULT_BLUR_KSIZE, sigma = vis::DEFAULT_BLUR_SIGMA))]
+#[pyo3(signature = (ksize = Size::of(vis::DEFAULT_BLUR_KSIZE), sigma = vis::DEFAULT_BLUR_SIGMA))]
 fn mbd_gaussian_kernel(
     py: Python<'_>,
-    ksize: usize,
+    ksize: Size,
     sigma: f64,
 ) -> PyResult<Bound<'_, PyArray1<f64>>> {
-    if ksize == 0 || ksize % 2 == 0 || !sigma.is_finite() {
+    let ksize = ksize.check("ksize", 1, MAX_KSIZE)?;
+    if ksize % 2 == 0 || !sigma.is_finite() {
         return Err(invalid(format!(
             "ksize: must be odd and positive with a finite sigma, got ksize={ksize}, sigma={sigma}"
         )));
@@ -156,18 +158,16 @@ fn mbd_gaussian_kernel(
 
 /// Step 4 alone: border seeds `(S, 2)` int64 as `(x, y)` of an `height × width` crop.
 #[pyfunction]
-#[pyo3(signature = (height, width, step = vis::DEFAULT_SEED_STEP))]
+#[pyo3(signature = (height, width, step = Size::of(vis::DEFAULT_SEED_STEP)))]
 fn mbd_border_seeds(
     py: Python<'_>,
-    height: usize,
-    width: usize,
-    step: usize,
+    height: Size,
+    width: Size,
+    step: Size,
 ) -> PyResult<Bound<'_, PyArray2<i64>>> {
-    if height == 0 || width == 0 || step == 0 {
-        return Err(invalid(format!(
-            "height, width, step: must be positive, got ({height}, {width}, {step})"
-        )));
-    }
+    let height = height.check("height", 1, MAX_SIDE)?;
+    let width = width.check("width", 1, MAX_SIDE)?;
+    let step = step.check("step", 1, MAX_SIDE)?;
     let s: Vec<i64> = vis::border_seeds(height, width, step)
         .into_iter()
         .flat_map(|(x, y)| [x as i64, y as i64])
@@ -179,14 +179,15 @@ fn mbd_border_seeds(
 /// Step 5 alone: FastMBD distance `(h, w)` float64 of `image (h, w, 3)` uint8 from
 /// `seeds (S, 2)` int64 `(x, y)`, with `passes` passes and distance factor `factor` (α²/k).
 #[pyfunction]
-#[pyo3(signature = (image, seeds, factor, passes = vis::DEFAULT_PASSES))]
+#[pyo3(signature = (image, seeds, factor, passes = Size::of(vis::DEFAULT_PASSES)))]
 fn mbd_distance<'py>(
     py: Python<'py>,
     image: &Bound<'py, PyAny>,
     seeds: &Bound<'py, PyAny>,
     factor: f64,
-    passes: usize,
+    passes: Size,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let passes = passes.check("passes", 0, MAX_PASSES)?;
     let a = image_arg(image, "image")?;
     let sh = a.shape().to_vec();
     let sd = array::<i64>(seeds, "seeds", &[Dim::AnyOrEmpty, Dim::Is(2)], &["S", "2"])?;

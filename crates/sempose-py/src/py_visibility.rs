@@ -1,7 +1,10 @@
 //! Bindings of `sempose_geom::visibility` (minimum-barrier visibility maps) and
 //! `sempose_geom::labels` (positive-sample assignment and targets).
 
-use crate::convert::{array, f64_array, invalid, slice, to_py, Dim};
+use crate::convert::{
+    array, check_elements, f64_array, invalid, slice, threads, to_py, Dim, Size, MAX_ELEMENTS,
+    MAX_KSIZE, MAX_PASSES, MAX_SHORT_EDGE, MAX_SIDE,
+};
 use numpy::{IntoPyArray, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList, PyTuple};
@@ -10,18 +13,24 @@ use sempose_geom::visibility::{self as vis, BoxMap, ImageView, MbdParams};
 
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn mbd_params(
-    small_box_area: usize,
+    small_box_area: Size,
     margin: f64,
-    short_edge: usize,
-    blur_ksize: usize,
+    short_edge: Size,
+    blur_ksize: Size,
     blur_sigma: f64,
-    seed_step: usize,
-    passes: usize,
+    seed_step: Size,
+    passes: Size,
     alpha: f64,
     k_base: f64,
-    k_area: usize,
+    k_area: Size,
     fill_seed: u64,
 ) -> PyResult<MbdParams> {
+    let small_box_area = small_box_area.check("small_box_area", 0, MAX_ELEMENTS)?;
+    let short_edge = short_edge.check("short_edge", 2, MAX_SHORT_EDGE)?;
+    let blur_ksize = blur_ksize.check("blur_ksize", 1, MAX_KSIZE)?;
+    let seed_step = seed_step.check("seed_step", 1, MAX_SIDE)?;
+    let passes = passes.check("passes", 0, MAX_PASSES)?;
+    let k_area = k_area.check("k_area", 1, MAX_ELEMENTS)?;
     let p = MbdParams {
         small_box_area,
         margin,
@@ -81,30 +90,31 @@ pub(crate) fn maps_to_py<'py>(py: Python<'py>, maps: Vec<BoxMap>) -> PyResult<Bo
 /// Visibility maps of `boxes (G, 4)` (x1, y1, x2, y2 px) of `image (H, W, 3)` uint8:
 /// a list of `(x0, y0, map (h, w) float32)` box crops (the map is zero outside).
 #[pyfunction]
-#[pyo3(signature = (image, boxes, *, small_box_area = vis::DEFAULT_SMALL_BOX_AREA,
-    margin = vis::DEFAULT_MARGIN, short_edge = vis::DEFAULT_SHORT_EDGE,
-    blur_ksize = vis::DEFAULT_BLUR_KSIZE, blur_sigma = vis::DEFAULT_BLUR_SIGMA,
-    seed_step = vis::DEFAULT_SEED_STEP, passes = vis::DEFAULT_PASSES, alpha = vis::DEFAULT_ALPHA,
-    k_base = vis::DEFAULT_K_BASE, k_area = vis::DEFAULT_K_AREA, fill_seed = vis::DEFAULT_FILL_SEED,
-    num_threads = 0))]
+#[pyo3(signature = (image, boxes, *, small_box_area = Size::of(vis::DEFAULT_SMALL_BOX_AREA),
+    margin = vis::DEFAULT_MARGIN, short_edge = Size::of(vis::DEFAULT_SHORT_EDGE),
+    blur_ksize = Size::of(vis::DEFAULT_BLUR_KSIZE), blur_sigma = vis::DEFAULT_BLUR_SIGMA,
+    seed_step = Size::of(vis::DEFAULT_SEED_STEP), passes = Size::of(vis::DEFAULT_PASSES), alpha = vis::DEFAULT_ALPHA,
+    k_base = vis::DEFAULT_K_BASE, k_area = Size::of(vis::DEFAULT_K_AREA), fill_seed = vis::DEFAULT_FILL_SEED,
+    num_threads = Size(0)))]
 #[allow(clippy::too_many_arguments)]
 fn visibility_maps<'py>(
     py: Python<'py>,
     image: &Bound<'py, PyAny>,
     boxes: &Bound<'py, PyAny>,
-    small_box_area: usize,
+    small_box_area: Size,
     margin: f64,
-    short_edge: usize,
-    blur_ksize: usize,
+    short_edge: Size,
+    blur_ksize: Size,
     blur_sigma: f64,
-    seed_step: usize,
-    passes: usize,
+    seed_step: Size,
+    passes: Size,
     alpha: f64,
     k_base: f64,
-    k_area: usize,
+    k_area: Size,
     fill_seed: u64,
-    num_threads: usize,
+    num_threads: Size,
 ) -> PyResult<Bound<'py, PyList>> {
+    let num_threads = threads(num_threads)?;
     let params = mbd_params(
         small_box_area,
         margin,
@@ -134,30 +144,31 @@ fn visibility_maps<'py>(
 /// Visibility maps of many images: `images` a list of `(H_i, W_i, 3)` uint8, `boxes` a list of
 /// `(G_i, 4)` float64; all boxes of all images in parallel. Returns one list per image.
 #[pyfunction]
-#[pyo3(signature = (images, boxes, *, small_box_area = vis::DEFAULT_SMALL_BOX_AREA,
-    margin = vis::DEFAULT_MARGIN, short_edge = vis::DEFAULT_SHORT_EDGE,
-    blur_ksize = vis::DEFAULT_BLUR_KSIZE, blur_sigma = vis::DEFAULT_BLUR_SIGMA,
-    seed_step = vis::DEFAULT_SEED_STEP, passes = vis::DEFAULT_PASSES, alpha = vis::DEFAULT_ALPHA,
-    k_base = vis::DEFAULT_K_BASE, k_area = vis::DEFAULT_K_AREA, fill_seed = vis::DEFAULT_FILL_SEED,
-    num_threads = 0))]
+#[pyo3(signature = (images, boxes, *, small_box_area = Size::of(vis::DEFAULT_SMALL_BOX_AREA),
+    margin = vis::DEFAULT_MARGIN, short_edge = Size::of(vis::DEFAULT_SHORT_EDGE),
+    blur_ksize = Size::of(vis::DEFAULT_BLUR_KSIZE), blur_sigma = vis::DEFAULT_BLUR_SIGMA,
+    seed_step = Size::of(vis::DEFAULT_SEED_STEP), passes = Size::of(vis::DEFAULT_PASSES), alpha = vis::DEFAULT_ALPHA,
+    k_base = vis::DEFAULT_K_BASE, k_area = Size::of(vis::DEFAULT_K_AREA), fill_seed = vis::DEFAULT_FILL_SEED,
+    num_threads = Size(0)))]
 #[allow(clippy::too_many_arguments)]
 fn visibility_maps_batch<'py>(
     py: Python<'py>,
     images: &Bound<'py, PyAny>,
     boxes: &Bound<'py, PyAny>,
-    small_box_area: usize,
+    small_box_area: Size,
     margin: f64,
-    short_edge: usize,
-    blur_ksize: usize,
+    short_edge: Size,
+    blur_ksize: Size,
     blur_sigma: f64,
-    seed_step: usize,
-    passes: usize,
+    seed_step: Size,
+    passes: Size,
     alpha: f64,
     k_base: f64,
-    k_area: usize,
+    k_area: Size,
     fill_seed: u64,
-    num_threads: usize,
+    num_threads: Size,
 ) -> PyResult<Bound<'py, PyList>> {
+    let num_threads = threads(num_threads)?;
     let params = mbd_params(
         small_box_area,
         margin,
@@ -268,8 +279,8 @@ struct ImageInput {
 
 #[allow(clippy::too_many_arguments)]
 fn image_input<'py>(
-    height: usize,
-    width: usize,
+    height: Size,
+    width: Size,
     boxes: &Bound<'py, PyAny>,
     labels: &Bound<'py, PyAny>,
     R: &Bound<'py, PyAny>,
@@ -277,6 +288,10 @@ fn image_input<'py>(
     K: &Bound<'py, PyAny>,
     visibility: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<ImageInput> {
+    let height = height.check("height", 1, MAX_SIDE)?;
+    let width = width.check("width", 1, MAX_SIDE)?;
+    // the targets hold a few values per anchor point: about H·W/64 points
+    check_elements("height x width", &[height, width], MAX_ELEMENTS)?;
     let bs = boxes_arg(boxes, "boxes")?;
     let g = bs.len();
     let la = array::<i64>(labels, "labels", &[Dim::Is(g)], &["G"])?;
@@ -340,8 +355,8 @@ fn targets_to_py<'py>(py: Python<'py>, out: labels::Targets) -> PyResult<Bound<'
 #[allow(clippy::too_many_arguments)]
 fn assign_targets<'py>(
     py: Python<'py>,
-    height: usize,
-    width: usize,
+    height: Size,
+    width: Size,
     boxes: &Bound<'py, PyAny>,
     labels: &Bound<'py, PyAny>,
     R: &Bound<'py, PyAny>,
@@ -387,12 +402,12 @@ fn assign_targets<'py>(
     visibility = None, strides = labels::DEFAULT_STRIDES.to_vec(),
     regress_ranges = labels::DEFAULT_REGRESS_RANGES.to_vec(),
     threshold = labels::DEFAULT_THRESHOLD, center_radius = labels::DEFAULT_CENTER_RADIUS,
-    focal_ref = sempose_geom::translation::DEFAULT_FOCAL_REF, num_threads = 0))]
+    focal_ref = sempose_geom::translation::DEFAULT_FOCAL_REF, num_threads = Size(0)))]
 #[allow(clippy::too_many_arguments)]
 fn assign_targets_batch<'py>(
     py: Python<'py>,
-    heights: Vec<usize>,
-    widths: Vec<usize>,
+    heights: Vec<Size>,
+    widths: Vec<Size>,
     boxes: Vec<Bound<'py, PyAny>>,
     labels: Vec<Bound<'py, PyAny>>,
     R: Vec<Bound<'py, PyAny>>,
@@ -405,8 +420,9 @@ fn assign_targets_batch<'py>(
     threshold: f64,
     center_radius: f64,
     focal_ref: f64,
-    num_threads: usize,
+    num_threads: Size,
 ) -> PyResult<Bound<'py, PyList>> {
+    let num_threads = threads(num_threads)?;
     let strat = Strategy::parse(strategy).map_err(to_py)?;
     let n = heights.len();
     for (name, len) in [
