@@ -100,8 +100,8 @@ def save_atomic(obj: Any, path: str | Path) -> None:
                     raise _Raced
                 try:
                     torch.save(obj, f)
-                except RuntimeError as exc:  # torch hides the write's OSError ("unexpected pos")
-                    cause = _write_error(exc)
+                except (RuntimeError, OSError) as exc:  # torch may hide the OSError ("unexpected pos")
+                    cause = exc if isinstance(exc, OSError) else _write_error(exc)
                     if cause is not None and cause.strerror:
                         raise OSError(cause.errno, cause.strerror, str(path)) from None
                     raise OSError(f"{path}: cannot write the checkpoint: {exc}") from None

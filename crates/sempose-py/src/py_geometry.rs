@@ -160,6 +160,12 @@ fn anchor_points<'py>(
     width: Size,
     stride: Size,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    if height.0 <= 0 || width.0 <= 0 || stride.0 <= 0 {
+        return Err(crate::convert::invalid(format!(
+            "anchor_points: height, width and stride must be positive, got ({}, {}, {})",
+            height.0, width.0, stride.0
+        )));
+    }
     let height = height.check("height", 1, MAX_SIDE)?;
     let width = width.check("width", 1, MAX_SIDE)?;
     let stride = stride.check("stride", 1, MAX_SIDE)?;

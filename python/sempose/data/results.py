@@ -253,7 +253,7 @@ def read_results(
 MAX_RESULTS_BYTES = 4 << 30
 #: Rows parsed at a time: the file is read as a stream and converted chunk by chunk, so that the
 #: reader holds the columns (about the file's size) plus one chunk of text.
-_CHUNK_ROWS = 65536
+_CHUNK_ROWS = 4096
 
 
 def _parse_rows(path: Path, raw: Any) -> tuple[_I64, _I64, _I64, _F64, _F64, _F64, _F64]:
