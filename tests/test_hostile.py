@@ -22,7 +22,6 @@ from sempose.errors import ConfigError, DatasetError, InvalidInputError
 from test_predict import tiny_cfg
 from train_helpers import make_tiny_synth
 
-ROOT = Path(__file__).resolve().parents[1]
 HEADER = "scene_id,im_id,obj_id,score,R,t,time\n"
 ROW = "1,0,1,0.5,1 0 0 0 1 0 0 0 1,0 0 500,0.1\n"
 
@@ -43,7 +42,10 @@ def run(tmp_path_factory, tiny) -> Path:
 
 def _python(code: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
     """Runs ``code`` in a fresh interpreter (a crash there is a return code, not a dead test run)."""
-    env = {**os.environ, "PYTHONPATH": str(ROOT / "python") + os.pathsep + str(ROOT / "tests")}
+    import sempose
+
+    package = Path(sempose.__file__).resolve().parents[1]  # the sempose this test run imports
+    env = {**os.environ, "PYTHONPATH": str(package) + os.pathsep + str(Path(__file__).parent)}
     return subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=timeout, env=env
     )
