@@ -24,18 +24,21 @@ $(VENV)/.deps: pyproject.toml $(CONSTRAINTS)
 
 venv: $(VENV)/.deps
 
-# Build the Rust extension (release) into python/sempose and install the package editable.
+# Build the Rust extension (release) into python/sempose and install the package editable. The dev
+# build carries the test scaffolding (cargo feature `testing`: sempose._geom._testing); the wheel does not.
 build: $(VENV)/.deps
-	$(VENV)/bin/maturin develop --release --quiet
-	$(PY) -c "import sempose._geom"
+	$(VENV)/bin/maturin develop --release --quiet --features testing
+	$(PY) -c "import sempose._geom, sempose._geom._testing"
 
 lint: $(VENV)/.deps
 	cargo fmt --all --check
 	cargo clippy --workspace --all-targets -- -D warnings
+	cargo clippy --workspace --all-targets --features testing -- -D warnings
 	$(VENV)/bin/ruff check python tests benchmarks scripts
 
 rust-test:
 	cargo test
+	cargo test --features testing
 
 stubtest: build
 	$(PY) -m mypy.stubtest sempose._geom --allowlist scripts/stubtest-allowlist.txt

@@ -76,6 +76,16 @@ import torch
 import sempose
 from sempose import _geom, metrics
 
+# The test scaffolding (visibility baseline, step-by-step MBD hooks) is built only with the cargo
+# feature `testing` (`make build`); the wheel users get must not ship it.
+assert not hasattr(_geom, "_testing"), "the wheel ships the test scaffolding sempose._geom._testing"
+try:
+    import sempose._geom._testing  # noqa: F401
+except ImportError:
+    pass
+else:
+    raise AssertionError("the wheel ships the test scaffolding sempose._geom._testing")
+
 site = Path(sys.argv[1]).resolve()
 for mod in (sempose, _geom):
     assert site in Path(mod.__file__).resolve().parents, f"{mod.__name__} from {mod.__file__}, not the wheel"

@@ -24,7 +24,6 @@ from sempose.data.results import Results, read_results, write_results
 from sempose.errors import DatasetError, InvalidInputError
 from sempose.evaluation import EvalConfig, PairTable, evaluate
 from sempose.evaluation.matching import effective_errors, match_at
-from sempose.metrics import EVAL_ROTATION_TOL as READ_ROTATION_TOL
 
 HEADER = "scene_id,im_id,obj_id,score,R,t,time\n"
 
@@ -83,7 +82,7 @@ def test_reader_accepts_real_file_rotations_and_rejects_non_rotations(tmp_path):
     p.write_text(HEADER + _row(near))
     with pytest.raises(DatasetError, match=r":2: R is not a rotation .*tolerance 0.0001.*--rot-tol"):
         read_results(p, rot_tol=1e-4)
-    assert READ_ROTATION_TOL == metrics.EVAL_ROTATION_TOL
+
 
 
 def test_rust_metrics_strict_by_default_tolerant_on_the_evaluation_path():

@@ -161,7 +161,7 @@ def test_first_non_rotation_is_the_rule():
     R[1] = np.diag([1.0, 1.0, 1.06])  # |det - 1| = 0.06, max|R^T R - I| = 0.1236
     R[3] = np.diag([1.0, 1.0, -1.0])  # a reflection
     i, why = first_non_rotation(R, 0.1)
-    assert i == 1 and why.startswith(" (max|R^T R - I| = 0.124, |det R - 1| = 0.06, tolerance 0.1;")
+    assert i == 1 and why.startswith(" (max|R^T R - I| = 0.124, det R = 1.06; tolerance 0.1;")
     assert first_non_rotation(R[[0, 1, 2]], 0.13) is None  # within a looser tolerance
     i, why = first_non_rotation(R, 0.13)
     assert i == 3 and why.startswith(": det R = -1 <= 0")

@@ -64,6 +64,10 @@ ROTATION_TOL: float = _geom.ROTATION_TOL
 #: further than this from SO(3), or with ``det R <= 0``, is not a rotation.
 EVAL_ROTATION_TOL: float = _geom.EVAL_ROTATION_TOL
 
+#: Largest rotation tolerance any check accepts: up to 0.5, ``|det R − 1| <= tol`` keeps
+#: ``det R >= 0.5``; beyond it matrices far from any rotation would pass.
+MAX_ROTATION_TOL: float = _geom.MAX_ROTATION_TOL
+
 #: bop_toolkit's default discretisation step of continuous symmetries (radians): 315 steps.
 DEFAULT_MAX_SYM_DISC_STEP = 0.01
 
@@ -351,6 +355,7 @@ class ModelSet:
 __all__ = [
     "DEFAULT_MAX_SYM_DISC_STEP",
     "EVAL_ROTATION_TOL",
+    "MAX_ROTATION_TOL",
     "MEAN_RECALL_THRESHOLDS_MM",
     "ROTATION_TOL",
     "VOCAP_MAX_MM",

@@ -76,15 +76,18 @@ pub fn check_rotation(r: &Matrix3<f64>, tol: f64, name: &str, index: usize) -> R
     }
 }
 
-/// Checks a rotation tolerance argument `name`: finite and in `[0, 0.5]` (beyond 0.5 a
-/// matrix may be far from any rotation and still pass).
+/// Largest accepted rotation tolerance: beyond it a matrix may be far from any rotation and
+/// still pass (up to 0.5, `|det R − 1| ≤ tol` keeps `det R ≥ 0.5`).
+pub const MAX_ROTATION_TOL: f64 = 0.5;
+
+/// Checks a rotation tolerance argument `name`: finite and in `[0, MAX_ROTATION_TOL]`.
 pub fn check_tolerance(name: &str, tol: f64) -> Result<()> {
-    if tol.is_finite() && (0.0..=0.5).contains(&tol) {
+    if tol.is_finite() && (0.0..=MAX_ROTATION_TOL).contains(&tol) {
         Ok(())
     } else {
         Err(GeomError::invalid(
             name,
-            format!("must be a finite number in [0, 0.5], got {tol}"),
+            format!("must be a finite number in [0, {MAX_ROTATION_TOL}], got {tol}"),
         ))
     }
 }

@@ -195,5 +195,6 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("DEFAULT_FOCAL_REF", translation::DEFAULT_FOCAL_REF)?;
     m.add("ROTATION_TOL", rotation::ROTATION_TOL)?;
     m.add("EVAL_ROTATION_TOL", rotation::EVAL_ROTATION_TOL)?;
+    m.add("MAX_ROTATION_TOL", rotation::MAX_ROTATION_TOL)?;
     Ok(())
 }

@@ -54,11 +54,8 @@ FIELDS = tuple(HEADER.split(","))
 # (0.1), because real BOP result files and ground truth are orthonormal only to about 1e-2
 # (bop_toolkit's LM-O test file: 1,067 of 1,445 rows beyond 1e-4, up to 1.4e-2) and bop_toolkit
 # scores them as given; a defect above 0.1, or det R <= 0, is clearly not a rotation.
-# Local fallback: the Rust core enforces the same limit (metrics/pose_errors.rs) but does not
-# export it yet; taken from sempose.metrics once it does.
-MAX_ROT_TOL: float = getattr(metrics, "MAX_ROT_TOL", 0.5)
-"""Largest accepted rotation tolerance: beyond it the check would pass matrices that are plainly
-not rotations (up to 0.5, ``|det R − 1| <= tol`` keeps ``det R >= 0.5``)."""
+MAX_ROT_TOL: float = metrics.MAX_ROTATION_TOL
+"""Largest accepted rotation tolerance (the core's)."""
 _INT64_MAX = 2**63 - 1
 TIME_TOL = 1e-3
 """Largest difference (s) between the times given on the rows of one image (bop_toolkit's)."""
@@ -171,20 +168,17 @@ def first_non_rotation(R: _F64, tol: float) -> tuple[int, str] | None:
 
     A rotation here has ``det R > 0``, ``max|RᵀR − I| <= tol`` and ``|det R − 1| <= tol``. The
     reason reads after "... is not a rotation" in the callers' messages (results CSV reader and
-    writer, the evaluator's GT and estimates): this is the one place of the rule in Python."""
-    if len(R) == 0:
+    writer, the evaluator's GT and estimates); the rule itself is the core's
+    (:func:`sempose.metrics.first_non_rotation`)."""
+    found = metrics.first_non_rotation(np.ascontiguousarray(R, dtype=np.float64), tol)
+    if found is None:
         return None
-    RtR = np.einsum("nji,njk->nik", R, R)
-    orth = np.abs(RtR - np.eye(3)).reshape(len(R), 9).max(axis=1)
-    det = np.linalg.det(R)
-    bad = _first_bad((orth > tol) | (np.abs(det - 1.0) > tol) | ~(det > 0))
-    if bad is None:
-        return None
-    if not det[bad] > 0:
-        return bad, f": det R = {det[bad]:.3g} <= 0 (a reflection or a degenerate matrix)"
+    bad, why = found
+    det = float(np.linalg.det(R[bad]))
+    if not det > 0:
+        return bad, f": det R = {det:.3g} <= 0 (a reflection or a degenerate matrix)"
     return bad, (
-        f" (max|R^T R - I| = {orth[bad]:.3g}, |det R - 1| = {abs(det[bad] - 1.0):.3g}, tolerance "
-        f"{tol:g}; if the rotations are only imprecise, raise it with `sempose eval --rot-tol` / "
+        f" ({why}; if the rotations are only imprecise, raise it with `sempose eval --rot-tol` / "
         "rot_tol=...)"
     )
 
