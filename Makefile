@@ -35,6 +35,7 @@ lint: $(VENV)/.deps
 	cargo clippy --workspace --all-targets -- -D warnings
 	cargo clippy --workspace --all-targets --features testing -- -D warnings
 	$(VENV)/bin/ruff check python tests benchmarks scripts
+	$(PY) -m mypy python/sempose
 
 rust-test:
 	cargo test

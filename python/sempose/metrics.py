@@ -103,7 +103,9 @@ def _index(x: npt.ArrayLike, name: str = "model_index") -> npt.NDArray[np.int64]
     return np.ascontiguousarray(arr, dtype=np.int64)
 
 
-def _poses(R_est: npt.ArrayLike, t_est: npt.ArrayLike, R_gt: npt.ArrayLike, t_gt: npt.ArrayLike):
+def _poses(
+    R_est: npt.ArrayLike, t_est: npt.ArrayLike, R_gt: npt.ArrayLike, t_gt: npt.ArrayLike
+) -> tuple[F64, F64, F64, F64]:
     return _f64(R_est, "R_est"), _f64(t_est, "t_est"), _f64(R_gt, "R_gt"), _f64(t_gt, "t_gt")
 
 

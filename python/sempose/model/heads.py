@@ -58,6 +58,13 @@ class DSConv(nn.Sequential):
             nn.Conv2d(cin, cout, 1),
         )
 
+    @property
+    def pointwise(self) -> nn.Conv2d:
+        """The 1×1 conv (the one with the bias)."""
+        conv = self[1]
+        assert isinstance(conv, nn.Conv2d)
+        return conv
+
 
 def _norm_act(conv: nn.Module, channels: int, groups: int, act: type[nn.Module]) -> nn.Sequential:
     return nn.Sequential(conv, group_norm(channels, groups), act())
@@ -78,7 +85,8 @@ class Tower(nn.Module):
         for m in self.modules():
             if isinstance(m, nn.Conv2d):
                 nn.init.normal_(m.weight, std=0.01)
-                nn.init.constant_(m.bias, 0.0)
+                if m.bias is not None:
+                    nn.init.constant_(m.bias, 0.0)
 
     def forward_level(self, x: Tensor) -> Tensor:
         return self.out(self.tower(x))
@@ -94,6 +102,7 @@ class ClassificationHead(Tower):
         self, cin: int, width: int, num_classes: int, num_convs: int, groups: int, prior_prob: float
     ):
         super().__init__(cin, width, num_classes, num_convs, groups)
+        assert self.out.bias is not None
         nn.init.constant_(self.out.bias, -math.log((1 - prior_prob) / prior_prob))
 
 
@@ -138,12 +147,15 @@ class IterativeHead(nn.Module):
         self.iter = nn.Sequential(*it)
         self.iter_out = DSConv(width if iter_convs else width + out, out)
         # Default (Kaiming) init inside; GroupNorm follows every hidden conv. Small outputs.
-        for out_conv in (self.init_out[1], self.iter_out[1]):
+        for out_conv in (self.init_out.pointwise, self.iter_out.pointwise):
+            assert out_conv.bias is not None
             nn.init.normal_(out_conv.weight, std=0.01)
             nn.init.constant_(out_conv.bias, 0.0)
         if init_bias is not None:
+            bias = self.init_out.pointwise.bias
+            assert bias is not None
             with torch.no_grad():
-                self.init_out[1].bias.copy_(torch.as_tensor(init_bias, dtype=torch.float32))
+                bias.copy_(torch.as_tensor(init_bias, dtype=torch.float32))
 
     def forward_level(self, x: Tensor) -> Tensor:
         r_pre = self.pre(torch.cat((x, coord_channels(x)), dim=1))
@@ -162,6 +174,7 @@ def _pose_branch(
     if kind == "simple":
         tower = Tower(cin, width, out, cfg.num_convs, cfg.gn_groups)
         with torch.no_grad():
+            assert tower.out.bias is not None
             tower.out.bias.copy_(torch.as_tensor(init_bias, dtype=torch.float32))
         return tower
     return IterativeHead(

@@ -149,7 +149,8 @@ class PyramidNeck(nn.Module):
         for m in self.modules():
             if isinstance(m, nn.Conv2d) and m.out_channels == channels:
                 nn.init.kaiming_uniform_(m.weight, a=1)
-                nn.init.constant_(m.bias, 0)
+                if m.bias is not None:
+                    nn.init.constant_(m.bias, 0)
 
     def merge(self, level: int, lateral: Tensor, top: Tensor) -> Tensor:
         """Merges the lateral of ``level`` (0 = C3) with the upsampled higher level."""
