@@ -89,7 +89,7 @@ def test_presets(tiny, tmp_path):
     assert b["protocol_summary"]["ar_mssd"] == b["overall"]["ar_mssd"]
     assert b["protocol_summary"]["ar_vsd"] is None and b["protocol_summary"]["ar"] is None  # no depth
     assert "not computed" in b["thresholds"]["vsd"]["note"]
-    assert b["thresholds"]["visib_gt_min"] == 0.1
+    assert b["thresholds"]["visib_gt_min"] == -1.0  # bop_toolkit: the targets file decides
     y = evaluate(ds.root, path, protocol="ycbv-posecnn").metrics
     assert y["symmetric_obj_ids"] == list(POSECNN_YCBV_SYMMETRIC)
     assert y["thresholds"]["visib_gt_min"] == 0.0

@@ -18,10 +18,10 @@ import numpy.typing as npt
 
 from sempose.data.results import Results
 from sempose.evaluation.matching import PairTable, count_at, effective_errors
-from sempose.evaluation.protocols import EvalConfig, protocol_summary
+from sempose.evaluation.protocols import MSPD_REFERENCE_WIDTH, EvalConfig, protocol_summary
 from sempose.evaluation.scoring import Selection, TargetGt
 
-__all__ = ["ERROR_TYPES", "EvalResult", "aggregate"]
+__all__ = ["ERROR_TYPES", "EvalResult", "PairErrors", "aggregate"]
 
 ERROR_TYPES = ("adds", "add_or_adds", "mssd", "mspd")
 """The errors with a recall (and an effective error per target)."""
@@ -30,6 +30,25 @@ MATCHED_ERRORS = ("re", "te", "re_sym")
 reduced by the object's symmetries (deg)."""
 
 _F64 = npt.NDArray[np.float64]
+
+
+@dataclass
+class PairErrors:
+    """The errors of every scored (estimate, GT) pair, for ``--save-errors``
+    (:func:`sempose.evaluation.report.write_bop_errors`): pair ``i`` is results row
+    ``pair_row[i]`` against GT ``pair_gt[i]`` (index in ``scene_gt.json``) of target
+    ``group_keys[pair_group[i]]``; ``errors[k]`` (M,) per error type (mm, px, deg); ``vsd`` (M, T)
+    per τ of ``vsd_taus`` or ``None``."""
+
+    group_keys: list[tuple[int, int, int]]
+    pair_group: npt.NDArray[np.int64]
+    pair_gt: npt.NDArray[np.int64]
+    pair_row: npt.NDArray[np.int64]
+    errors: dict[str, _F64]
+    vsd: _F64 | None
+    vsd_taus: tuple[float, ...]
+    vsd_delta_mm: float
+    results: Results
 
 
 @dataclass
@@ -48,6 +67,7 @@ class EvalResult:
     diameters: dict[int, float] = field(default_factory=dict)
     config: EvalConfig = field(default_factory=EvalConfig)
     mspd_scale: float = 1.0
+    pairs: PairErrors | None = None
 
 
 def _pct(num: float | int, den: float | int) -> float | None:
@@ -69,8 +89,8 @@ def _cm(mm: float | None) -> float | None:
 class _Counts:
     """Matches per object (``(n_obj,)`` int64 arrays, objects in ``gt.obj_ids`` order) at every
     threshold of every recall: ``add[k]``/``mm[k]`` for ``k`` in ``add_or_adds``/``adds`` at
-    ``add_thresholds`` × diameter / ``auc_recall_mm``; ``mssd`` at ``mssd_thresholds`` ×
-    diameter; ``mspd`` at ``mspd_thresholds_px`` × ``mspd_scale``."""
+    ``add_thresholds`` × diameter / ``auc_recall_mm``; ``mssd`` / diameter below
+    ``mssd_thresholds``; ``mspd`` · 640 / ``image_width`` below ``mspd_thresholds_px``."""
 
     def __init__(
         self,
@@ -78,7 +98,7 @@ class _Counts:
         pairs: PairTable,
         errs: dict[str, _F64],
         c: EvalConfig,
-        mspd_scale: float,
+        image_width: int,
         diameters: dict[int, float],
         obj_of_group: npt.NDArray[np.int64],
     ) -> None:
@@ -86,15 +106,19 @@ class _Counts:
         diam_of_group = np.array([diameters[o] for o in gt.group_obj.tolist()], np.float64)
         pair_diam = diam_of_group[pairs.group] if len(pairs) else np.zeros(0)
 
-        def per_object(key: str, thresholds: npt.ArrayLike) -> npt.NDArray[np.int64]:
-            cnt = count_at(pairs, errs[key], thresholds, n_groups)
+        def per_object(e: _F64, thresholds: npt.ArrayLike) -> npt.NDArray[np.int64]:
+            cnt = count_at(pairs, e, thresholds, n_groups)
             return np.bincount(obj_of_group, weights=cnt, minlength=n_obj).astype(np.int64)
 
         add_keys = ("add_or_adds", "adds")
-        self.add = {k: [per_object(k, th * pair_diam) for th in c.add_thresholds] for k in add_keys}
-        self.mm = {k: [per_object(k, th) for th in c.auc_recall_mm] for k in add_keys}
-        self.mssd = [per_object("mssd", th * pair_diam) for th in c.mssd_thresholds]
-        self.mspd = [per_object("mspd", th * mspd_scale) for th in c.mspd_thresholds_px]
+        self.add = {k: [per_object(errs[k], th * pair_diam) for th in c.add_thresholds] for k in add_keys}
+        self.mm = {k: [per_object(errs[k], th) for th in c.auc_recall_mm] for k in add_keys}
+        # BOP19 as bop_toolkit's eval_calc_scores writes the tests: MSSD divided by the diameter,
+        # MSPD multiplied by 640 / image width, each compared with the bare threshold.
+        mssd_n = errs["mssd"] / pair_diam
+        mspd_n = (float(MSPD_REFERENCE_WIDTH) / float(image_width)) * errs["mspd"]
+        self.mssd = [per_object(mssd_n, th) for th in c.mssd_thresholds]
+        self.mspd = [per_object(mspd_n, th) for th in c.mspd_thresholds_px]
 
 
 def _target_errors(
@@ -215,7 +239,7 @@ def aggregate(
     obj_pos = {o: i for i, o in enumerate(gt.obj_ids)}
     obj_of_group = np.array([obj_pos[o] for o in gt.group_obj.tolist()], np.int64)
     diam = {o: float(models_info[o]["diameter"]) for o in gt.obj_ids}
-    counts = _Counts(gt, pairs, errs, c, mspd_scale, diam, obj_of_group)
+    counts = _Counts(gt, pairs, errs, c, int(header["thresholds"]["image_width"]), diam, obj_of_group)
     target_errs = _target_errors(gt, pairs, errs, matched, obj_of_group)
 
     n_eval = len(selection.est_group)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import time
+import warnings
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -19,14 +20,16 @@ from typing import Any
 import numpy as np
 
 from sempose.data.bop import BopDataset, BopSplit
+from sempose.data.bop.models_info import check_model_units
 from sempose.data.results import Results, first_non_rotation, read_results
 from sempose.errors import DatasetError, InvalidInputError
-from sempose.evaluation.aggregation import EvalResult, aggregate
+from sempose.evaluation.aggregation import EvalResult, PairErrors, aggregate
 from sempose.evaluation.matching import greedy_match
 from sempose.evaluation.protocols import (
     DEFAULT_PROTOCOL,
     MSPD_REFERENCE_WIDTH,
     POSECNN_YCBV_SYMMETRIC,
+    VALID_GT_RULE,
     EvalConfig,
 )
 from sempose.evaluation.scoring import (
@@ -83,13 +86,17 @@ class Evaluator:
         self._model_index: dict[int, int] = {}
         width = self.config.image_width
         if width is None:
+            # MSPD's thresholds scale with the image width: no silent 640 px.
             try:
-                width = int(self.dataset.camera["width"])
-            except DatasetError:
-                width = MSPD_REFERENCE_WIDTH
-                self.width_source = f"default {MSPD_REFERENCE_WIDTH} (no camera.json)"
-            else:
-                self.width_source = "camera.json"
+                width = self.dataset.camera["width"]
+            except DatasetError as exc:
+                raise DatasetError(
+                    f"{exc}; MSPD's thresholds scale with the image width, which camera.json gives "
+                    "(or give it: --image-width / image_width=)"
+                ) from None
+            self.width_source = "camera.json"
+            if isinstance(width, bool) or not (isinstance(width, int) and width > 0):
+                raise DatasetError(f"{self.dataset.root / 'camera.json'}: width must be a positive integer, got {width!r}")
         else:
             self.width_source = "config"
         self.image_width = int(width)
@@ -133,7 +140,9 @@ class Evaluator:
 
     def _prepare_gt(self) -> None:
         """``self.gt`` (:class:`TargetGt`): the target groups (image, object) with inst_count,
-        the valid GT instances of every group, and the cameras; checks every GT rotation and K."""
+        the valid GT instances of every group (:data:`~sempose.evaluation.protocols.VALID_GT_RULE`)
+        and the cameras; checks every GT rotation and K. Targets with fewer GT instances than
+        their inst_count are named in :attr:`warnings`."""
         sp, vmin = self.split, self.config.visib_gt_min
         where = self.targets_source
         if self._raw_targets is not None:
@@ -159,6 +168,8 @@ class Evaluator:
         gt_where: list[tuple[int, int, int]] = []
         group_gts: dict[tuple[int, int, int], list[int]] = {}
         n_gt_invalid = 0
+        n_beyond = 0
+        short: list[tuple[tuple[int, int, int], int, int]] = []  # (target, inst_count, GT present)
         bar = _progress(len(images), self._progress, "ground truth", "image")
         info_of_scene: dict[int, bool] = {}
         known_ids = np.asarray(sorted(self.models_info), np.int64)
@@ -168,33 +179,63 @@ class Evaluator:
             has_info = info_of_scene.get(s)
             if has_info is None:
                 has_info = info_of_scene[s] = sp.has_gt_info(s)
-            if self._raw_targets is None and not has_info:
+            if self._raw_targets is None and not has_info and vmin > 0:
                 raise DatasetError(
                     f"{sp.scene_gt_info_path(s)}: file not found; needed to select targets by "
                     f"visib_fract (or give a targets file)"
                 )
             ga = sp.gt_arrays(s, im, info=has_info)
-            unknown = ~np.isin(ga["obj_id"], known_ids)
+            obj = ga["obj_id"]
+            unknown = ~np.isin(obj, known_ids)
             if unknown.any():
                 j = int(np.flatnonzero(unknown)[0])
                 raise DatasetError(
-                    f"{sp.scene_gt_path(s)}: image {im} gt {j}: obj_id {int(ga['obj_id'][j])} is not in "
+                    f"{sp.scene_gt_path(s)}: image {im} gt {j}: obj_id {int(obj[j])} is not in "
                     f"{self.models_info_path}"
                 )
-            ok = ga["visib_fract"] >= vmin if has_info else np.ones(len(ga["obj_id"]), bool)
-            n_gt_invalid += int((~ok).sum())
-            for j in np.flatnonzero(ok).tolist():
-                key = (s, im, int(ga["obj_id"][j]))
-                if self._raw_targets is not None and key not in counts:
+            # Without scene_gt_info every instance counts as fully visible (order: scene_gt).
+            visib = ga["visib_fract"] if has_info else np.ones(len(obj))
+            eligible = visib >= vmin  # all of them for TOP_INST_COUNT (-1)
+            # bop_toolkit's order: by visib_fract descending, stable (ties in scene_gt order).
+            order = np.argsort(-visib, kind="stable")
+            if self._raw_targets is None:
+                objs = sorted({int(o) for o in obj[eligible].tolist()})
+                for o in objs:
+                    counts[(s, im, o)] = int(np.count_nonzero(eligible & (obj == o)))
+            else:
+                objs = sorted({k[2] for k in counts if k[0] == s and k[1] == im})
+            n_gt_invalid += int((~eligible).sum())
+            for o in objs:
+                key = (s, im, o)
+                n_inst = counts.get(key)
+                if n_inst is None:
                     continue
-                group_gts.setdefault(key, []).append(len(gt_R))
-                gt_R.append(ga["R"][j])
-                gt_t.append(ga["t"][j])
-                gt_where.append((s, im, j))
+                mine = order[obj[order] == o]
+                if len(mine) < n_inst:
+                    short.append((key, n_inst, len(mine)))
+                ok = mine[eligible[mine]]
+                n_beyond += max(0, len(ok) - n_inst)
+                for j in np.sort(ok[:n_inst]).tolist():  # the valid ones, in scene_gt order
+                    group_gts.setdefault(key, []).append(len(gt_R))
+                    gt_R.append(ga["R"][j])
+                    gt_t.append(ga["t"][j])
+                    gt_where.append((s, im, j))
         if bar is not None:
             bar.close()
-        if self._raw_targets is None:
-            counts = {k: len(v) for k, v in group_gts.items()}
+        self.warnings: list[str] = []
+        if short:
+            names = "; ".join(
+                f"(scene_id={k[0]}, im_id={k[1]}, obj_id={k[2]}) inst_count {n} but {g} GT"
+                for k, n, g in short[:5]
+            )
+            more = f" and {len(short) - 5} more" if len(short) > 5 else ""
+            self.warnings.append(
+                f"{where}: {len(short)} target(s) with fewer GT instances than inst_count: {names}{more}; "
+                "they count their GT instances only (as bop_toolkit)"
+            )
+            warnings.warn(self.warnings[-1], stacklevel=3)
+        self.n_short_targets = len(short)
+        self.n_gt_beyond_inst_count = n_beyond
         keys = sorted(counts)
         if not keys:
             raise DatasetError(f"{sp.path}: no evaluation targets ({where})")
@@ -243,6 +284,7 @@ class Evaluator:
             image_K=K,
             obj_ids=sorted(set(group_obj.tolist())),
             n_gt_invalid=n_gt_invalid,
+            gt_where=gt_where,
         )
 
     def _models(self) -> Any:
@@ -253,7 +295,12 @@ class Evaluator:
             points, syms = [], []
             for i, oid in enumerate(self.gt.obj_ids):
                 self._model_index[oid] = i
-                points.append(np.ascontiguousarray(pts_ds.model_points(oid), dtype=np.float64))
+                pts = np.ascontiguousarray(pts_ds.model_points(oid), dtype=np.float64)
+                check_model_units(
+                    pts, float(self.models_info[oid]["diameter"]), self.models_info_path,
+                    pts_ds.model_path(oid), oid,
+                )  # fmt: skip
+                points.append(pts)
                 try:
                     syms.append(
                         metrics.symmetry_transforms(self.models_info[oid], self.config.max_sym_disc_step)
@@ -329,10 +376,10 @@ class Evaluator:
         if c.vsd_enabled:
             t0 = time.perf_counter()
             vsd = vsd_scores(
-                gt, self.dataset, self.split, self.models_info, c, results, selection.ests, pairs
+                gt, self.models_ds, self.split, self.models_info, c, results, selection.ests, pairs
             )
             timing["vsd"] = time.perf_counter() - t0
-        return aggregate(
+        res = aggregate(
             gt,
             results,
             selection,
@@ -347,6 +394,23 @@ class Evaluator:
             timing=timing,
             vsd=vsd,
         )
+        counts = res.metrics["counts"]
+        counts["inst_count_sum"] = int(gt.inst_count.sum())
+        counts["targets_with_fewer_gt_than_inst_count"] = self.n_short_targets
+        counts["gt_beyond_inst_count"] = self.n_gt_beyond_inst_count
+        res.metrics["warnings"] = list(self.warnings)
+        res.pairs = PairErrors(
+            group_keys=gt.group_keys,
+            pair_group=pairs.group,
+            pair_gt=np.array([gt.gt_where[g][2] for g in pairs.gt.tolist()], np.int64),
+            pair_row=selection.ests[pairs.est],
+            errors={**{k: errs[k] for k in ("add", "adds", "mssd", "mspd", "re", "te")}},
+            vsd=None if vsd is None else vsd.get("errors"),
+            vsd_taus=c.vsd_taus,
+            vsd_delta_mm=c.vsd_delta_mm,
+            results=results,
+        )
+        return res
 
     def _header(self, results: Results) -> dict[str, Any]:
         """The entries of ``metrics.json`` that describe what was evaluated, and how."""
@@ -367,6 +431,7 @@ class Evaluator:
             "with the lowest error among those below the threshold (per error type); recall = matches / "
             "targets. AUC (VOCap) from the thresholds at which each target becomes matched; mean "
             "rotation/translation errors over the ADD(-S) matching without threshold",
+            "valid_gt_rule": VALID_GT_RULE,
             "rotation_tolerance": c.rot_tol,
             "rotations": "GT and estimate rotations scored as given (no projection onto SO(3)); "
             f"rejected beyond max|R^T R - I| or |det R - 1| > {c.rot_tol:g} or det R <= 0",

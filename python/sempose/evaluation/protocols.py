@@ -24,6 +24,7 @@ __all__ = [
     "DATASETS",
     "DEFAULT_PROTOCOL",
     "MSPD_REFERENCE_WIDTH",
+    "TOP_INST_COUNT",
     "POSECNN_YCBV_SYMMETRIC",
     "PROTOCOLS",
     "PROTOCOL_ALIASES",
@@ -32,11 +33,16 @@ __all__ = [
     "Protocol",
     "help_text",
     "visib_gt_min_help",
+    "check_visib_gt_min",
+    "VALID_GT_RULE",
     "protocol_summary",
     "resolve_protocol",
 ]
 
 MSPD_REFERENCE_WIDTH = 640
+TOP_INST_COUNT = -1.0
+"""``visib_gt_min`` value of bop_toolkit's BOP19 rule: no visibility threshold, the targets file
+decides (per target, the ``inst_count`` GT instances of highest ``visib_fract`` are valid)."""
 """Image width (px) at which BOP states the MSPD thresholds; other widths scale them."""
 BOP19_FRACTIONS: tuple[float, ...] = tuple(float(x) for x in np.arange(0.05, 0.51, 0.05))
 """0.05, 0.10, ..., 0.50 exactly as bop_toolkit builds them (``np.arange(0.05, 0.51, 0.05)``):
@@ -171,8 +177,8 @@ class Protocol:
     reproduces (``metrics.json["protocol_summary"]``), from ``(overall, mean_over_objects,
     per_object)``; ``None`` = not a published protocol, only the symmetric set is chosen (no
     preset: ``visib_gt_min``, ``vsd`` and ``require_targets_file`` keep the defaults).
-    ``visib_gt_min``: minimum ``visib_fract`` of a GT instance to count (``None``: the
-    :class:`EvalConfig` default); ``require_targets_file``:
+    ``visib_gt_min``: minimum ``visib_fract`` of a GT instance to count, or
+    :data:`TOP_INST_COUNT` (``None``: the :class:`EvalConfig` default); ``require_targets_file``:
     the dataset's targets file must exist; ``vsd``: VSD / AR_VSD on by default. ``dataset``:
     the :data:`DATASETS` row it is published for (``None``: any BOP dataset). ``summary``: the
     description in ``metrics.json``; ``help``: the line in ``sempose eval --help``."""
@@ -199,12 +205,14 @@ PROTOCOLS: Mapping[str, Protocol] = {
     for p in (
         Protocol(
             name="bop19",
-            summary="BOP19 challenge (bop_toolkit eval_bop19_pose): targets from "
-            "test_targets_bop19.json, GT with visib_fract >= 0.1; AR = mean(AR_VSD, AR_MSSD, AR_MSPD)",
-            help="BOP Challenge pose task, any BOP dataset: targets of test_targets_bop19.json, GT "
-            "with visib_fract >= 0.1, AR = mean of AR_VSD (where depth exists), AR_MSSD, AR_MSPD",
+            summary="BOP19 challenge (bop_toolkit eval_bop19_pose, visib_gt_min = -1): targets from "
+            "test_targets_bop19.json; per target the inst_count GT instances of highest visib_fract "
+            "are valid and counted; AR = mean(AR_VSD, AR_MSSD, AR_MSPD)",
+            help="BOP Challenge pose task, any BOP dataset: targets of test_targets_bop19.json, per "
+            "target its inst_count most visible GT instances (bop_toolkit's visib_gt_min = -1), AR = "
+            "mean of AR_VSD (where depth exists), AR_MSSD, AR_MSPD",
             headline=_bop19_headline,
-            visib_gt_min=0.1,
+            visib_gt_min=TOP_INST_COUNT,
             require_targets_file=True,
             vsd=True,
         ),
@@ -307,6 +315,26 @@ def visib_gt_min_help() -> str:
     return f"{default:g}" + (f"; {', '.join(other)}" if other else "")
 
 
+def check_visib_gt_min(v: Any, what: str = "visib_gt_min") -> float:
+    """``v`` as a float when it is a visibility rule: a fraction in ``[0, 1]`` or
+    :data:`TOP_INST_COUNT` (-1); else :class:`sempose.InvalidInputError` naming ``what``."""
+    ok = isinstance(v, int | float) and not isinstance(v, bool) and (v == TOP_INST_COUNT or 0.0 <= v <= 1.0)
+    if not ok:
+        raise InvalidInputError(f"{what}: must be in [0, 1] or -1 (bop_toolkit's top-inst_count rule), got {v!r}")
+    return float(v)
+
+
+VALID_GT_RULE = (
+    "valid GT instances of a target (image, object): visib_gt_min = -1 (bop19, bop_toolkit's "
+    "eval_calc_scores): its inst_count instances of highest visib_fract (ties: scene_gt order); "
+    "visib_gt_min >= 0: its instances with visib_fract >= visib_gt_min, at most inst_count of them "
+    "(the most visible; bop_toolkit counts all, which differs only where a targets file was built "
+    "with a higher visibility than the evaluation's). Targets = valid GT instances (bop_toolkit "
+    "score.py); an estimate can match only a valid instance"
+)
+"""The valid-GT rule in words (``metrics.json["valid_gt_rule"]``)."""
+
+
 # ---- settings ------------------------------------------------------------------------------------
 
 
@@ -317,7 +345,9 @@ class EvalConfig:
     - ``protocol``: a name of :data:`PROTOCOLS` (or an alias of :data:`PROTOCOL_ALIASES`, stored
       under its new name). It sets the symmetric-object set (``symmetric_ids`` overrides it) and,
       for the published protocols, the defaults :meth:`preset` applies.
-    - ``visib_gt_min``: GT instances with ``visib_fract`` below it are neither targets nor matchable.
+    - ``visib_gt_min``: which GT instances of a target are valid (counted and matchable):
+      :data:`TOP_INST_COUNT` (-1, bop19) = its ``inst_count`` most visible ones; a fraction =
+      those with ``visib_fract`` at least this, at most ``inst_count`` (:data:`VALID_GT_RULE`).
     - ``add_thresholds``: ADD(-S)/ADD-S recall thresholds, fractions of the object diameter.
     - ``auc_max_mm``: upper limit of the VOCap AUC (100 mm = 10 cm);
       ``auc_recall_mm``: thresholds of the mean-recall AUC (10, 20, ..., 100 mm).
@@ -365,6 +395,7 @@ class EvalConfig:
         if self.chunk_size < 1:
             raise InvalidInputError(f"chunk_size: must be >= 1, got {self.chunk_size}")
         check_rot_tol(self.rot_tol)
+        self.visib_gt_min = check_visib_gt_min(self.visib_gt_min)
 
     @classmethod
     def preset(cls, protocol: str, **overrides: Any) -> EvalConfig:

@@ -41,8 +41,8 @@ class TargetGt:
     ``group_index`` (key -> group), ``inst_count`` (G,) instances to find, ``group_obj`` (G,)
     object ids, ``group_img`` (G,) index into ``image_K`` (I, 3, 3). The valid GT instances of
     group ``g`` are rows ``group_gt[group_gt_off[g]:group_gt_off[g + 1]]`` of ``gt_R`` (N, 3, 3)
-    and ``gt_t`` (N, 3) mm. ``obj_ids``: the objects with targets, sorted; ``n_gt_invalid``: GT
-    instances below ``visib_gt_min``."""
+    and ``gt_t`` (N, 3) mm; ``gt_where`` (N,) their ``(scene_id, im_id, gt_idx)``. ``obj_ids``:
+    the objects with targets, sorted; ``n_gt_invalid``: GT instances below ``visib_gt_min``."""
 
     group_keys: list[tuple[int, int, int]]
     group_index: dict[tuple[int, int, int], int]
@@ -56,13 +56,20 @@ class TargetGt:
     image_K: npt.NDArray[np.float64]
     obj_ids: list[int]
     n_gt_invalid: int
+    gt_where: list[tuple[int, int, int]]
+
+    @property
+    def n_valid(self) -> npt.NDArray[np.int64]:
+        """(G,) valid GT instances per group: what each target counts (bop_toolkit score.py)."""
+        return np.diff(self.group_gt_off)
 
     @property
     def n_targets(self) -> int:
-        return int(self.inst_count.sum())
+        """Target instances: the valid GT instances of all groups (not the sum of inst_count)."""
+        return int(len(self.group_gt))
 
     def targets_of(self, obj_id: int) -> int:
-        return int(self.inst_count[self.group_obj == obj_id].sum())
+        return int(self.n_valid[self.group_obj == obj_id].sum())
 
 
 @dataclass
@@ -198,7 +205,7 @@ def symmetric_rotation_errors(
 
 def vsd_scores(
     gt: TargetGt,
-    dataset: BopDataset,
+    models: BopDataset,
     split: BopSplit,
     models_info: dict[int, dict[str, Any]],
     config: EvalConfig,
@@ -206,7 +213,9 @@ def vsd_scores(
     ests: npt.NDArray[np.int64],
     pairs: PairTable,
 ) -> dict[str, Any]:
-    """AR_VSD (BOP19) per object and overall, or a note why it was not computed."""
+    """AR_VSD (BOP19) per object and overall, or a note why it was not computed; ``models``: the
+    dataset whose ``models_dir`` holds the evaluation models (``models_eval/`` where present, as
+    for the other errors and bop_toolkit). ``errors`` (M, T): the VSD error of every pair per τ."""
     import trimesh
 
     from sempose.evaluation.vsd import VsdRenderer
@@ -216,7 +225,9 @@ def vsd_scores(
         "delta_mm": c.vsd_delta_mm,
         "taus_fraction_of_diameter": list(c.vsd_taus),
         "correct_below": list(c.vsd_thresholds),
-        "renderer": "sempose CPU z-buffer (Rust), in place of bop_toolkit's OpenGL renderer",
+        "renderer": "sempose CPU z-buffer (Rust), in place of bop_toolkit's OpenGL renderer; "
+        "rotations drawn as given",
+        "models_dir": models.models_dir.name,
     }
     images = sorted({gt.group_keys[g][:2] for g in set(pairs.group.tolist())})
     missing = [k for k in images if not sp.depth_path(*k).is_file()]
@@ -224,10 +235,10 @@ def vsd_scores(
         if c.vsd is True:
             raise DatasetError(f"{sp.depth_path(*missing[0])}: depth image not found (needed for VSD)")
         settings["note"] = f"not computed: no depth image {sp.depth_path(*missing[0])}"
-        return {"overall": {"ar_vsd": None}, "per_object": {}, "settings": settings}
+        return {"overall": {"ar_vsd": None}, "per_object": {}, "settings": settings, "errors": None}
     meshes = []
     for oid in gt.obj_ids:
-        path = dataset.model_path(oid)
+        path = models.model_path(oid)
         try:
             meshes.append(trimesh.load(path, force="mesh", process=False))
         except Exception as exc:  # trimesh raises many types on a bad file
@@ -280,4 +291,4 @@ def vsd_scores(
     }
     total = float(n_t.sum())
     overall = {"ar_vsd": 100.0 * float(per_obj_counts.sum()) / (n_cells * total) if total else None}
-    return {"overall": overall, "per_object": per_object, "settings": settings}
+    return {"overall": overall, "per_object": per_object, "settings": settings, "errors": e}

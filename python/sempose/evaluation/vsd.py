@@ -16,8 +16,14 @@ camera ``K``:
 BOP19: δ = 15 mm, τ = 0.05, 0.10, ..., 0.50; an estimate is correct for (τ, θ) when
 ``e_τ < θ`` with θ = 0.05, ..., 0.50; AR_VSD is the mean recall over all (τ, θ).
 
-Rotations are rendered as the nearest rotation (SVD) of the given matrix: the renderer needs an
-orthonormal R, and real files' defects (~1e-2) move a silhouette by far less than a pixel.
+Rotations are rendered **as given**, as bop_toolkit's renderer does (real files are orthonormal
+only to about 1e-2): a rotation that is not orthonormal to 1e-12 is applied to the model's vertices
+here and the result drawn with the identity, since the Rust renderer accepts only rotations.
+
+Each model is drawn on the crop of the image that its projected bounding box covers (the camera's
+principal point shifted by the crop's corner), and VSD is computed on the union of the two crops
+of a pair: pixels outside both silhouettes take no part in VSD, so the errors are those of
+full-image renders, at a fraction of the cost.
 """
 
 from __future__ import annotations
@@ -66,11 +72,29 @@ def vsd_from_depths(
     return np.array([(np.count_nonzero(dists >= tau) + n_comp) / n_union for tau in taus], np.float64)
 
 
-def _nearest_rotation(R: F64) -> F64:
-    U, _, Vt = np.linalg.svd(R)
-    if np.linalg.det(U @ Vt) < 0:
-        U[:, 2] *= -1
-    return np.ascontiguousarray(U @ Vt)
+_EXACT_ROTATION = 1e-12
+"""Largest max|RᵀR − I| drawn by the renderer directly; beyond it the vertices are rotated here."""
+_NEAR_MM = 1.0
+"""The renderer's near plane (mm): a model crossing it is drawn on the whole image."""
+
+Box = tuple[int, int, int, int]
+"""``(x0, y0, x1, y1)``: pixel columns x0..x1-1, rows y0..y1-1 of the image."""
+
+
+def _union(a: Box, b: Box) -> Box:
+    if a[0] >= a[2] or a[1] >= a[3]:
+        return b
+    if b[0] >= b[2] or b[1] >= b[3]:
+        return a
+    return (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))
+
+
+def _paste(dist: F64, box: Box, into: Box) -> F64:
+    """``dist`` (drawn on ``box``) on the canvas of ``into`` (which contains it), 0 elsewhere."""
+    out = np.zeros((into[3] - into[1], into[2] - into[0]))
+    if box[0] < box[2] and box[1] < box[3]:
+        out[box[1] - into[1] : box[3] - into[1], box[0] - into[0] : box[2] - into[0]] = dist
+    return out
 
 
 class VsdRenderer:
@@ -79,14 +103,49 @@ class VsdRenderer:
     ``meshes``: trimesh meshes (mm) in model-index order."""
 
     def __init__(self, meshes: Sequence[object]) -> None:
-        from sempose.render import Renderer
+        from sempose.render import Renderer, mesh_arrays
 
         self._renderer = Renderer(meshes)
-        self._gt_cache: dict[tuple[int, int], F64] = {}
+        self._arrays = [mesh_arrays(m) for m in meshes]
+        self._corners = []
+        for v, *_ in self._arrays:
+            lo, hi = v.min(0), v.max(0)
+            self._corners.append(
+                np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+            )
+        self._gt_cache: dict[tuple[int, int], tuple[F64, Box]] = {}
 
-    def _dist(self, model: int, R: F64, t: F64, K: F64, w: int, h: int) -> F64:
-        out = self._renderer.render(K, w, h, np.array([model]), _nearest_rotation(R)[None], t[None])
-        return depth_to_dist(out.depth, K)
+    def _box(self, model: int, R: F64, t: F64, K: F64, w: int, h: int) -> Box:
+        """The pixels the model can cover: its projected bounding box, one pixel wider per side."""
+        P = self._corners[model] @ R.T + t
+        if not (P[:, 2] > _NEAR_MM).all():
+            return (0, 0, w, h)
+        u = K[0, 0] * P[:, 0] / P[:, 2] + K[0, 2]
+        v = K[1, 1] * P[:, 1] / P[:, 2] + K[1, 2]
+        x0 = int(np.clip(np.floor(u.min()) - 1, 0, w))
+        x1 = int(np.clip(np.ceil(u.max()) + 2, 0, w))
+        y0 = int(np.clip(np.floor(v.min()) - 1, 0, h))
+        y1 = int(np.clip(np.ceil(v.max()) + 2, 0, h))
+        return (x0, y0, max(x0, x1), max(y0, y1))
+
+    def _dist(self, model: int, R: F64, t: F64, K: F64, w: int, h: int) -> tuple[F64, Box]:
+        """Distance image of the model at ``(R, t)`` (R as given) on its crop, and the crop."""
+        from sempose.render import Renderer
+
+        box = self._box(model, R, t, K, w, h)
+        bw, bh = box[2] - box[0], box[3] - box[1]
+        if bw <= 0 or bh <= 0:
+            return np.zeros((0, 0)), box
+        Kc = K.copy()
+        Kc[0, 2] -= box[0]
+        Kc[1, 2] -= box[1]
+        if np.abs(R.T @ R - np.eye(3)).max() <= _EXACT_ROTATION and np.linalg.det(R) > 0:
+            out = self._renderer.render(Kc, bw, bh, np.array([model]), R[None], t[None])
+        else:  # as given: rotate the vertices here (bop_toolkit's renderer takes R as it is)
+            v, f, c, n = self._arrays[model]
+            one = Renderer.from_arrays([np.ascontiguousarray(v @ R.T)], [f], [c], [n])
+            out = one.render(Kc, bw, bh, np.array([0]), np.eye(3)[None], t[None])
+        return _crop_dist(out.depth, K, box), box
 
     def errors(
         self,
@@ -104,18 +163,41 @@ class VsdRenderer:
     ) -> F64:
         """VSD errors ``(T,)`` of one pose pair on the test depth image ``(H, W)`` mm. ``gt_key``:
         an id of the GT instance to cache its render (within one image)."""
-        D = np.asarray(depth_test, dtype=np.float64)
+        D = np.asarray(depth_test)
         Km = np.ascontiguousarray(K, dtype=np.float64)
         h, w = D.shape
         key = (model, gt_key) if gt_key is not None else None
-        dist_gt = self._gt_cache.get(key) if key is not None else None
-        if dist_gt is None:
-            dist_gt = self._dist(model, np.asarray(R_gt, np.float64), np.asarray(t_gt, np.float64), Km, w, h)
+        cached = self._gt_cache.get(key) if key is not None else None
+        if cached is None:
+            cached = self._dist(model, np.asarray(R_gt, np.float64), np.asarray(t_gt, np.float64), Km, w, h)
             if key is not None:
-                self._gt_cache[key] = dist_gt
-        dist_est = self._dist(model, np.asarray(R_est, np.float64), np.asarray(t_est, np.float64), Km, w, h)
-        return vsd_from_depths(depth_to_dist(D, Km), dist_est, dist_gt, D > 0, delta, taus, diameter)
+                self._gt_cache[key] = cached
+        dist_gt, box_gt = cached
+        dist_est, box_est = self._dist(
+            model, np.asarray(R_est, np.float64), np.asarray(t_est, np.float64), Km, w, h
+        )
+        u = _union(box_gt, box_est)
+        if u[0] >= u[2] or u[1] >= u[3]:
+            return np.ones(len(taus))
+        Dc = np.asarray(D[u[1] : u[3], u[0] : u[2]], np.float64)
+        return vsd_from_depths(
+            _crop_dist(Dc, Km, u),
+            _paste(dist_est, box_est, u),
+            _paste(dist_gt, box_gt, u),
+            Dc > 0,
+            delta,
+            taus,
+            diameter,
+        )
 
     def clear(self) -> None:
         """Forgets the cached GT renders (call between images)."""
         self._gt_cache.clear()
+
+
+def _crop_dist(depth: npt.ArrayLike, K: F64, box: Box) -> F64:
+    """:func:`depth_to_dist` of the crop ``box`` of an image (pixel coordinates of the image)."""
+    d = np.asarray(depth, dtype=np.float64)
+    xs = (np.arange(box[0], box[0] + d.shape[1]) - K[0, 2]) / K[0, 0]
+    ys = (np.arange(box[1], box[1] + d.shape[0]) - K[1, 2]) / K[1, 1]
+    return d * np.sqrt(xs[None, :] ** 2 + ys[:, None] ** 2 + 1.0)

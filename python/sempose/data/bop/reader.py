@@ -18,7 +18,7 @@ import numpy as np
 import numpy.typing as npt
 
 from sempose.data.bop.files import floats, int_keys, load_json, read_image, scene_name
-from sempose.data.bop.models_info import read_models_info
+from sempose.data.bop.models_info import check_depth_scale, read_models_info
 from sempose.errors import DatasetError
 
 __all__ = ["BopDataset", "BopSplit", "GtRecord"]
@@ -193,7 +193,7 @@ class BopSplit:
             for k, (im, c) in enumerate(zip(ims, entries, strict=True)):
                 entry = dict(c)
                 entry["K"] = Ks[k].reshape(3, 3)
-                entry["depth_scale"] = float(c.get("depth_scale", 1.0))
+                entry["depth_scale"] = check_depth_scale(c.get("depth_scale", 1.0), cam_path, f"image {im}")
                 if "cam_R_w2c" in c:
                     entry["cam_R_w2c"] = floats(
                         c["cam_R_w2c"], 9, cam_path, f"image {im} cam_R_w2c"
@@ -532,7 +532,9 @@ class BopDataset:
         except (KeyError, TypeError, ValueError) as exc:
             raise DatasetError(f"{path}: missing or bad field {exc}") from None
         out = dict(cam)
-        out.update(K=K, width=width, height=height, depth_scale=float(cam.get("depth_scale", 1.0)))
+        out.update(
+            K=K, width=width, height=height, depth_scale=check_depth_scale(cam.get("depth_scale", 1.0), path)
+        )
         return out
 
     @property
