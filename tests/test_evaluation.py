@@ -473,7 +473,7 @@ def test_table_and_json_are_finite(scored, tmp_path):
     tiny, _, path = scored
     res = evaluate(tiny.root, path)
     table = format_table(res)
-    assert "AUC ADD-S[V]" in table and not re.search(r"\b(nan|inf)\b", table, re.IGNORECASE)
+    assert "AUC ADD-S mr" in table and not re.search(r"\b(nan|inf)\b", table, re.IGNORECASE)
 
     def non_finite(name: str) -> None:  # json.loads accepts NaN/Infinity unless told otherwise
         raise AssertionError(f"metrics.json holds {name}: not strict JSON")

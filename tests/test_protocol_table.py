@@ -140,7 +140,7 @@ def test_eval_help_lists_the_tables(capsys):
         assert f"  {name} " in epilog or f" {name} = " in epilog or f"{name}:" in epilog, name
     assert "symmetric in models_info 1, 13, 14, 16, 18, 19, 20, 21" in " ".join(epilog.split())
     assert max(map(len, epilog.splitlines())) <= 100
-    assert "(default: the protocol's, 0.1; ycbv-posecnn 0)" in " ".join(text.split())
+    assert "(default: the protocol's, 0.1; bop19 -1, ycbv-posecnn 0)" in " ".join(text.split())
 
 
 # ---- one rotation rule, one set of tolerances ---------------------------------------------------

@@ -39,6 +39,8 @@ __all__ = [
     "HEADER",
     "TIME_TOL",
     "Results",
+    "ResultsCheck",
+    "check_results",
     "check_rot_tol",
     "first_non_rotation",
     "parse_results_filename",
@@ -380,3 +382,57 @@ def write_results(path: str | os.PathLike[str], results: Results, rot_tol: float
         )
     atomic.write_text(path, "\n".join(out) + "\n", fsync=False)  # many small files: no fsync
     return path
+
+
+@dataclass
+class ResultsCheck:
+    """Outcome of :func:`check_results`: ``ok``; ``messages`` (the problems, ``file:line:
+    reason``; empty when ``ok``); ``rows``, ``images`` read; ``times_available`` (every row has a
+    time ``>= 0``)."""
+
+    ok: bool
+    messages: list[str]
+    rows: int = 0
+    images: int = 0
+    times_available: bool = False
+
+
+def check_results(
+    path: str | os.PathLike[str],
+    split: Any | None = None,
+    rot_tol: float = EVAL_ROTATION_TOL,
+) -> ResultsCheck:
+    """Checks a results CSV as bop_toolkit's ``check_results_bop19.py`` does, without scoring:
+    the format (every check of :func:`read_results`, which also holds one time per image within
+    :data:`TIME_TOL`, as bop_toolkit's ``check_consistent_timings``), a non-empty file, and, beyond
+    bop_toolkit, no estimate listed twice (the same image, object and pose on two rows). With
+    ``split``, images and objects must belong to it."""
+    try:
+        res = read_results(path, rot_tol=rot_tol, split=split)
+    except DatasetError as exc:
+        return ResultsCheck(False, [str(exc)])
+    msgs: list[str] = []
+    if len(res) == 0:
+        msgs.append(f"{path}: empty results (no estimate rows)")
+    else:
+        key = np.concatenate(
+            [
+                np.stack([res.scene_id, res.im_id, res.obj_id], 1).astype(np.float64),
+                res.R.reshape(-1, 9),
+                res.t,
+            ],
+            1,
+        )
+        _, first, inv = np.unique(key, axis=0, return_index=True, return_inverse=True)
+        inv = inv.reshape(-1)
+        dup = np.flatnonzero(first[inv] != np.arange(len(res)))
+        if len(dup):
+            i = int(dup[0])
+            msgs.append(
+                f"{path}:{int(res.line[i])}: duplicate estimate: the same image (scene_id={res.scene_id[i]}, "
+                f"im_id={res.im_id[i]}), obj_id {res.obj_id[i]} and pose as line "
+                f"{int(res.line[first[inv[i]]])}"
+                + (f" ({len(dup)} duplicate rows in all)" if len(dup) > 1 else "")
+            )
+    n_img = len(np.unique(np.stack([res.scene_id, res.im_id], 1), axis=0)) if len(res) else 0
+    return ResultsCheck(not msgs, msgs, len(res), n_img, bool(len(res)) and bool((res.time >= 0).all()))

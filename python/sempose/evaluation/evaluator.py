@@ -96,7 +96,9 @@ class Evaluator:
                 ) from None
             self.width_source = "camera.json"
             if isinstance(width, bool) or not (isinstance(width, int) and width > 0):
-                raise DatasetError(f"{self.dataset.root / 'camera.json'}: width must be a positive integer, got {width!r}")
+                raise DatasetError(
+                    f"{self.dataset.root / 'camera.json'}: width must be a positive integer, got {width!r}"
+                )
         else:
             self.width_source = "config"
         self.image_width = int(width)

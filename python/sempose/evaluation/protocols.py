@@ -125,8 +125,8 @@ def _bop19_headline(o: dict[str, Any], mean: dict[str, Any], per: dict[str, Any]
     parts = {"ar_vsd": o.get("ar_vsd"), "ar_mssd": o["ar_mssd"], "ar_mspd": o["ar_mspd"]}
     have = [v for v in parts.values() if v is not None]
     return {
-        **parts,
         "ar": float(np.mean(have)) if len(have) == 3 else None,
+        **parts,
         "ar_note": (
             "AR = mean(AR_VSD, AR_MSSD, AR_MSPD), the BOP19 score"
             if len(have) == 3
@@ -153,7 +153,8 @@ def _posecnn_headline(o: dict[str, Any], mean: dict[str, Any], per: dict[str, An
         out[f"mean_{k}"] = mean.get(k)
         out[f"overall_{k}"] = o.get(k)
     out["mean_translation_error_cm"] = o["mean_translation_error_cm"]
-    out["mean_rotation_error_deg"] = o["mean_rotation_error_deg"]
+    out["mean_rotation_error_sym_deg"] = o["mean_rotation_error_sym_deg"]
+    out["mean_rotation_error_deg"] = o["mean_rotation_error_deg"]  # plain angle, as PoseCNN's table
     return out
 
 
@@ -320,7 +321,9 @@ def check_visib_gt_min(v: Any, what: str = "visib_gt_min") -> float:
     :data:`TOP_INST_COUNT` (-1); else :class:`sempose.InvalidInputError` naming ``what``."""
     ok = isinstance(v, int | float) and not isinstance(v, bool) and (v == TOP_INST_COUNT or 0.0 <= v <= 1.0)
     if not ok:
-        raise InvalidInputError(f"{what}: must be in [0, 1] or -1 (bop_toolkit's top-inst_count rule), got {v!r}")
+        raise InvalidInputError(
+            f"{what}: must be in [0, 1] or -1 (bop_toolkit's top-inst_count rule), got {v!r}"
+        )
     return float(v)
 
 

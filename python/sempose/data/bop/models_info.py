@@ -49,8 +49,7 @@ def read_models_info(path: Path) -> dict[int, dict[str, Any]]:
             raise DatasetError(f"{path}: object {oid}: diameter is not a number, got {v['diameter']!r}")
         if not np.isfinite(d) or d <= 0 or d > MAX_DIAMETER_MM:
             raise DatasetError(
-                f"{path}: object {oid}: diameter must be positive and at most "
-                f"{MAX_DIAMETER_MM:g} mm, got {d}"
+                f"{path}: object {oid}: diameter must be positive and at most {MAX_DIAMETER_MM:g} mm, got {d}"
             )
     return info
 
@@ -78,7 +77,8 @@ def check_model_units(
     if not extent / DIAMETER_FACTOR <= diameter <= extent * DIAMETER_FACTOR:
         raise DatasetError(
             f"{info_path}: obj_id {obj_id}: diameter {diameter:.6g} mm disagrees with the vertex extent "
-            f"{extent:.6g} mm of {model_path.name} (more than a factor {DIAMETER_FACTOR:g}; both must be in mm)"
+            f"{extent:.6g} mm of {model_path.name} (more than a factor {DIAMETER_FACTOR:g}; "
+            "both must be in mm)"
         )
 
 
