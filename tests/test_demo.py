@@ -50,7 +50,7 @@ def test_demo_writes_report_with_table(demo_run):
     md = (out / "report.md").read_text()
     html = (out / "report.html").read_text()
     for text in (md, html.replace("&#8209;", "-")):  # HTML headers: non-breaking hyphens
-        for col in ("ADD(-S) 0.1d", "AUC ADD-S", "AUC ADD(-S)", "AR MSSD", "te mean (cm)", "re mean (°)",
+        for col in ("ADD(-S) 0.1d", "AUC ADD-S", "AUC ADD(-S)", "AR_MSSD", "te mean (cm)", "re mean (°)",
                     "ALL", "MEAN"):  # fmt: skip
             assert col in text
         assert "Quality targets" in text and "This run" in text and "For reference" in text

@@ -269,8 +269,8 @@ def test_bad_models_info_raises(info, match):
 
 def test_recall_is_strictly_below_and_accepts_inf():
     e = np.array([10.0, 20.0, 30.0, np.inf])
-    assert metrics.recall(e, 20.0) == 0.25
-    np.testing.assert_allclose(metrics.recall(e, [10.0, 20.0001, 1e9]), [0.0, 0.5, 0.75])
+    assert metrics.recall(e, 20.0) == 25.0  # percent, as every recall and AUC
+    np.testing.assert_allclose(metrics.recall(e, [10.0, 20.0001, 1e9]), [0.0, 50.0, 75.0])
     with pytest.raises(InvalidInputError, match=r"errors: must be >= 0 or \+inf"):
         metrics.recall([1.0, np.nan], 1.0)
     with pytest.raises(InvalidInputError, match=r"errors: must be >= 0"):

@@ -155,7 +155,7 @@ def test_report_has_facts_references_names_and_tiles(tiny_bop, tmp_path):
     for text in (html, md):
         assert "This run" in text and "native bf16" in text and "CPU" in text
         assert "brick (1, sym)" in text and "| 3 |" in md  # a name where models_info has one
-        assert "AR MSSD" in text and "AR MSPD" in text and "re median" in text
+        assert "AR_MSSD" in text and "AR_MSPD" in text and "re median" in text
         assert "92.2" in text and "2663" in text and "| this run |" in md
         assert "| this run | 100.0 |" in md and "| 123 |" in md  # the run's own row and steps
         assert not re.search(r"issue \d", text)

@@ -67,8 +67,8 @@ def overlays(tmp_path: Path, n: int = 3) -> list[Path]:
 def test_table_has_the_paper_columns_and_the_evaluator_values(evaluated):
     metrics, _ = evaluated
     header, rows = results_table(metrics)
-    assert header[:6] == ["object", "targets", "ADD(-S) 0.1d", "AUC ADD-S", "AUC ADD(-S)", "AR MSSD"]
-    assert {"AR MSPD", "te mean (cm)", "te median (cm)", "re mean (°)", "re median (°)"} <= set(header)
+    assert header[:6] == ["object", "targets", "ADD(-S) 0.1d", "AUC ADD-S", "AUC ADD(-S)", "AR_MSSD"]
+    assert {"AR_MSPD", "te mean (cm)", "te median (cm)", "re mean (°)", "re median (°)"} <= set(header)
     assert [r[0] for r in rows[-2:]] == ["ALL", "MEAN"]
     assert len(rows) == len(metrics["per_object"]) + 2
     all_row = dict(zip(header, rows[-2], strict=True))

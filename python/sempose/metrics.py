@@ -221,13 +221,14 @@ def recall(errors: npt.ArrayLike, thresholds: float) -> float: ...
 @overload
 def recall(errors: npt.ArrayLike, thresholds: Sequence[float] | npt.NDArray[Any]) -> F64: ...
 def recall(errors: npt.ArrayLike, thresholds: Any) -> float | F64:
-    """Fraction in ``[0, 1]`` of ``errors (N,)`` strictly below each threshold.
+    """Percentage in ``[0, 100]`` of ``errors (N,)`` strictly below each threshold (the scale of
+    every recall and AUC of the package).
 
     ``errors`` may hold ``+inf`` (missed targets), never NaN or negative values. A scalar
     ``thresholds`` gives a float, a sequence ``(T,)`` an array ``(T,)``."""
     scalar = np.ndim(thresholds) == 0
     th = _f64(np.atleast_1d(np.asarray(thresholds)) if scalar else thresholds, "thresholds")
-    out = _geom.recall(_f64(errors, "errors"), th)
+    out = 100.0 * _geom.recall(_f64(errors, "errors"), th)
     return float(out[0]) if scalar else out
 
 

@@ -44,8 +44,8 @@ PAPER_COLUMNS: tuple[tuple[str | tuple[str, ...], str, str], ...] = (
     ("add_or_adds_recall_0.1d", "ADD(-S) 0.1d", ".1f"),
     ("auc_adds_vocap", "AUC ADD-S", ".1f"),
     ("auc_add_or_adds_vocap", "AUC ADD(-S)", ".1f"),
-    ("ar_mssd", "AR MSSD", ".1f"),
-    ("ar_mspd", "AR MSPD", ".1f"),
+    ("ar_mssd", "AR_MSSD", ".1f"),
+    ("ar_mspd", "AR_MSPD", ".1f"),
     ("mean_translation_error_cm", "te mean (cm)", ".2f"),
     ("median_translation_error_cm", "te median (cm)", ".2f"),
     (("mean_rotation_error_sym_deg", "mean_rotation_error_deg"), "re mean (°)", ".1f"),
@@ -56,7 +56,7 @@ PAPER_COLUMNS: tuple[tuple[str | tuple[str, ...], str, str], ...] = (
 TABLE_LEGEND = (
     "Recalls and AUCs in %. ADD(-S) 0.1d: share of targets whose ADD (ADD-S for symmetric objects, "
     "marked sym) is below 10 % of the object diameter (0.05d: 5 %). AUC: PoseCNN/VOCap area under "
-    "the accuracy–threshold curve up to 10 cm. AR MSSD / AR MSPD: the BOP average recalls of the "
+    "the accuracy–threshold curve up to 10 cm. AR_MSSD / AR_MSPD: the BOP average recalls of the "
     "maximum symmetry-aware surface (3D) and projection (2D) distances over 0.05–0.5 d and "
     "5–50 px (scaled to the image width). te / re: translation / rotation error over matched "
     "targets, mean and median; for a symmetric object re is the smallest angle over its "
@@ -346,7 +346,7 @@ def plot_training(history: Sequence[Mapping[str, Any]], path: str | os.PathLike[
     if val:
         use_min = all(isinstance(r["minutes"], int | float) for r in val)
         xs = [r["minutes"] if use_min else r["step"] for r in val]
-        for k, label in (("add_or_adds_recall_0.1d", "ADD(-S) 0.1d recall"), ("auc_adds_vocap", "AUC ADD-S")):
+        for k, label in (("add_or_adds_recall_0.1d", "ADD(-S) 0.1d"), ("auc_adds_vocap", "AUC ADD-S")):
             ys = [r[k] if isinstance(r[k], int | float) else float("nan") for r in val]
             ax.plot(xs, ys, "o-", lw=1.5, label=label)
         ax.set_xlabel("training time (min)" if use_min else "step")
@@ -546,7 +546,7 @@ def _html_table(
     header: Sequence[str], rows: Sequence[Sequence[str]], sum_from: int, row_cls: str = "sum"
 ) -> str:
     e = html.escape
-    # headers wrap at spaces only: a non-breaking hyphen keeps "ADD(-S)" and "AR MSSD" whole
+    # headers wrap at spaces only: a non-breaking hyphen keeps "ADD(-S)" and "AR_MSSD" whole
     out = ["<table><tr>" + "".join(f"<th>{_nobreak(h)}</th>" for h in header) + "</tr>"]
     for i, r in enumerate(rows):
         cls = f" class='{row_cls}'" if i >= sum_from else ""

@@ -741,8 +741,10 @@ def plot_curves(
     if val:
         ax2 = ax.twinx()
         xs, ys = zip(*val, strict=True)
-        ax2.plot(xs, ys, "o-", color="tab:red", lw=1.5, label=f"val {val_key}")
-        ax2.set_ylabel(f"val {val_key}", color="tab:red")
+        from sempose.evaluation.names import label  # one display name per metric
+
+        ax2.plot(xs, ys, "o-", color="tab:red", lw=1.5, label=f"val {label(val_key)}")
+        ax2.set_ylabel(f"val {label(val_key)} (%)", color="tab:red")
     ax.grid(alpha=0.3)
     fig.tight_layout()
     tmp = path.with_name(f".{path.stem}.tmp.png")
