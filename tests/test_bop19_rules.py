@@ -356,30 +356,25 @@ def test_models_eval_differing_from_models(tmp_path):
 
 
 def test_mspd_test_is_written_as_bop_toolkits(tmp_path):
-    """An MSPD error exactly at a scaled threshold: bop_toolkit tests e · 640 / w < τ. With w = 128
-    (scale 0.2), e = 1 px is not below 5 px; e = 1 - 2^-40 px is."""
+    """MSPD's test is bop_toolkit's ``e · (640 / w) < τ``, not ``e < τ · (w / 640)``: they differ
+    in the last bit, e.g. at w = 5472 px (a 20 MP sensor), τ = 25 px, e = 213.75 px exactly
+    (640/5472 · 213.75 = 25.000000000000004, not below 25; 25 · 5472/640 = 213.75000000000003)."""
     images = {(1, 0): [(2, 0.9)]}
     gt = build(tmp_path / "ds", images, _targets(images, 0.1))
     r = gt[(1, 0)][0]
     ev = Evaluator(tmp_path / "ds", config=EvalConfig.preset("bop19", vsd=False))
-    res = ev.evaluate(
-        Results.from_records([{"scene_id": 1, "im_id": 0, "obj_id": 2, "score": 1, "R": r["R"], "t": r["t"]}])
-    )
-    assert res.metrics["overall"]["ar_mspd"] == 100.0
-    # replace the error by hand through the aggregation: same PairTable, chosen errors
+    one = [{"scene_id": 1, "im_id": 0, "obj_id": 2, "score": 1, "R": r["R"], "t": r["t"]}]
+    assert ev.evaluate(Results.from_records(one)).metrics["overall"]["ar_mspd"] == 100.0
     from sempose.evaluation.aggregation import _Counts
     from sempose.evaluation.matching import PairTable
 
-    pairs = PairTable(np.zeros(2, np.int64), np.arange(2), np.zeros(2, np.int64))
-    for e, want in ((1.0, 0), (1.0 - 2**-40, 1)):
-        errs = {
-            "mspd": np.array([e, np.inf]),
-            "mssd": np.zeros(2),
-            "adds": np.zeros(2),
-            "add_or_adds": np.zeros(2),
-        }
-        c = _Counts(ev.gt, pairs, errs, ev.config, 128, {2: 50.0}, np.zeros(1, np.int64))
-        assert int(c.mspd[0][0]) == want, e
+    pairs = PairTable(np.zeros(1, np.int64), np.zeros(1, np.int64), np.zeros(1, np.int64))
+    k25 = list(ev.config.mspd_thresholds_px).index(25.0)
+    for e, want in ((213.75, 0), (213.7, 1)):
+        zero = np.zeros(1)
+        errs = {"mspd": np.array([e]), "mssd": zero, "adds": zero, "add_or_adds": zero}
+        c = _Counts(ev.gt, pairs, errs, ev.config, 5472, {2: 50.0}, np.zeros(1, np.int64))
+        assert int(c.mspd[k25][0]) == want, e
 
 
 # ---- GT poses score 100 % -----------------------------------------------------------------------
