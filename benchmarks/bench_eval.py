@@ -13,6 +13,10 @@ their targets (about 13k), 21 objects with 2,562-10,242 model points (icospheres
 for models_eval), YCB-V-like symmetries, and a results CSV with one estimate per GT of *every*
 test image (about 100k rows, as `sempose predict` on the whole split writes). Times
 ``sempose eval --protocol ycbv-posecnn --targets ...`` against a 30 s budget.
+
+``--bop19``: the BOP Challenge's evaluation at YCB-V's size, VSD included (900 images with
+depth, 4,123 targets, 20,000 estimates, models_eval/): ``sempose eval --protocol bop19``
+against a 2-minute budget on 2 cores; prints the CPU (lscpu) and the load average around it.
 """
 
 from __future__ import annotations
@@ -178,8 +182,14 @@ def build_ycbv_scale(root: Path, seed: int = 0) -> tuple[Path, Path]:
             ts = np.c_[rng.uniform(-150, 150, (len(objs), 2)), rng.uniform(600, 1400, len(objs))]
             gts[im] = [{"obj_id": int(o), "R": Rs[j], "t": ts[j]} for j, o in enumerate(objs)]
             gt_info[im] = [
-                {"bbox_obj": [0, 0, 50, 50], "bbox_visib": [0, 0, 40, 40], "px_count_all": 2500,
-                 "px_count_valid": 2500, "px_count_visib": 1600, "visib_fract": 0.64}  # fmt: skip
+                {
+                    "bbox_obj": [0, 0, 50, 50],
+                    "bbox_visib": [0, 0, 40, 40],
+                    "px_count_all": 2500,
+                    "px_count_valid": 2500,
+                    "px_count_visib": 1600,
+                    "visib_fract": 0.64,
+                }  # fmt: skip
                 for _ in objs
             ]
             for j, o in enumerate(objs):
@@ -258,9 +268,163 @@ def main_ycbv_scale() -> int:
     return 0 if ok else 1
 
 
+BOP19_IMAGES = 900
+BOP19_TARGETS = 4_123
+BOP19_ESTIMATES = 20_000
+BOP19_BUDGET_S = 120.0
+
+
+def build_bop19(root: Path, seed: int = 0) -> Path:
+    """A YCB-V-sized BOP19 test set: 900 images (640x480, depth rendered from the GT), 21
+    objects (icospheres of 2,562 / 10,242 vertices in models/ and models_eval/), 4,123 targets
+    (4-5 objects per image, inst_count 1, a few more GT instances below 0.1 visibility that are
+    no target), and 20,000 estimates: per target its estimate (0-25 deg, 0-30 mm off) and
+    lower-scored ones (beyond inst_count), plus estimates of objects that are no target."""
+    from sempose.render import Renderer
+
+    rng = np.random.default_rng(seed)
+    w = BopWriter(root)
+    K = np.array([[1066.8, 0.0, 312.99], [0.0, 1067.5, 241.31], [0.0, 0.0, 1.0]])
+    w.write_camera(K, 640, 480, depth_scale=0.1)
+    meshes, infos = {}, {}
+    for oid in range(1, N_OBJECTS + 1):
+        m = trimesh.creation.icosphere(subdivisions=4 if oid % 3 else 5, radius=1.0)
+        m.apply_scale(rng.uniform(20, 90, 3))
+        meshes[oid] = m
+        info: dict = {}
+        if oid in DISCRETE:
+            S = np.eye(4)
+            S[:3, :3] = Rotation.from_euler("x", 180.0, degrees=True).as_matrix()
+            info["symmetries_discrete"] = [S]
+        infos[oid] = info
+    w.write_models(meshes, infos)
+    w.write_models(meshes, infos, subdir="models_eval")
+    ren = Renderer([meshes[o] for o in range(1, N_OBJECTS + 1)])
+    n_tg = np.full(BOP19_IMAGES, BOP19_TARGETS // BOP19_IMAGES)
+    n_tg[: BOP19_TARGETS % BOP19_IMAGES] += 1
+    targets, good, other = [], [], []
+    per_scene = BOP19_IMAGES // 12
+    for k in range(BOP19_IMAGES):
+        s, im = 48 + k // per_scene, k % per_scene + 1
+        n_hidden = int(rng.random() < 0.3)
+        objs = rng.choice(np.arange(1, N_OBJECTS + 1), int(n_tg[k]) + n_hidden, replace=False)
+        Rs = Rotation.random(len(objs), random_state=rng).as_matrix()
+        ts = np.c_[rng.uniform(-150, 150, (len(objs), 2)), rng.uniform(600, 1200, len(objs))]
+        vis = np.r_[rng.uniform(0.15, 1.0, int(n_tg[k])), rng.uniform(0.0, 0.09, n_hidden)]
+        depth = ren.render(K, 640, 480, objs - 1, Rs, ts).depth
+        w.write_image("test", s, im, np.zeros((480, 640, 3), np.uint8), depth=depth, depth_scale=0.1)
+        gts = [{"obj_id": int(o), "R": Rs[j], "t": ts[j]} for j, o in enumerate(objs)]
+        gi = [{"bbox_obj": [0, 0, 50, 50], "bbox_visib": [0, 0, 40, 40], "px_count_all": 2500,
+               "px_count_valid": 2500, "px_count_visib": int(2500 * v), "visib_fract": float(v)}
+              for v in vis]  # fmt: skip
+        for j in range(int(n_tg[k])):
+            targets.append({"scene_id": s, "im_id": im, "obj_id": int(objs[j]), "inst_count": 1})
+            good.append((s, im, int(objs[j]), Rs[j], ts[j]))
+        other.append((s, im, objs, Rs, ts, gts, gi))
+    # scene files: one write per scene
+    for s in sorted({o[0] for o in other}):
+        mine = [o for o in other if o[0] == s]
+        w.write_scene_json(
+            "test", s, {o[1]: {"K": K, "depth_scale": 0.1} for o in mine}, {o[1]: o[5] for o in mine},
+            {o[1]: o[6] for o in mine},
+        )  # fmt: skip
+    w.write_targets(targets)
+    n_extra = BOP19_ESTIMATES - len(good)
+    rows = [(g, 1.0) for g in good]
+    # the rest: lower-scored duplicates of targets (beyond inst_count) and non-target objects
+    dup = rng.choice(len(good), n_extra - n_extra // 10, replace=True)
+    rows += [(good[i], 0.5) for i in dup]
+    for _ in range(n_extra // 10):
+        s, im = good[int(rng.integers(len(good)))][:2]
+        R = Rotation.random(random_state=rng).as_matrix()
+        rows.append(((s, im, int(rng.integers(1, N_OBJECTS + 1)), R, np.array([0.0, 0.0, 900.0])), 0.4))
+    n = len(rows)
+    axis = rng.normal(size=(n, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    dR = Rotation.from_rotvec(axis * np.radians(rng.uniform(0, 25, (n, 1)))).as_matrix()
+    res = Results(
+        scene_id=np.array([r[0][0] for r in rows]),
+        im_id=np.array([r[0][1] for r in rows]),
+        obj_id=np.array([r[0][2] for r in rows]),
+        score=np.array([r[1] for r in rows]) * rng.uniform(0.5, 1.0, n),
+        R=dR @ np.stack([r[0][3] for r in rows]),
+        t=np.stack([r[0][4] for r in rows]) + rng.normal(size=(n, 3)) * rng.uniform(0, 17, (n, 1)),
+        time=np.full(n, 0.05),
+    )
+    return write_results(root / "sempose_ycbv-test.csv", res)
+
+
+def _cpu_name() -> str:
+    try:
+        out = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
+    except OSError:
+        return "unknown CPU"
+    for line in out.splitlines():
+        if line.startswith("Model name:"):
+            return line.split(":", 1)[1].strip()
+    return "unknown CPU"
+
+
+def main_bop19() -> int:
+    """``sempose eval --protocol bop19`` with VSD at the BOP Challenge's YCB-V size (900 images,
+    4,123 targets, 20,000 estimates) against a 2-minute budget."""
+    with tempfile.TemporaryDirectory(prefix="sempose_bench_eval_bop19_") as tmp:
+        root = Path(tmp) / "ycbv"
+        t0 = time.perf_counter()
+        csv = build_bop19(root)
+        print(f"generated the BOP19 YCB-V-size set in {time.perf_counter() - t0:.1f} s", flush=True)
+        cmd = [
+            sys.executable, "-m", "sempose.cli", "eval", "--dataset-root", str(root), "--split", "test",
+            "--results", str(csv), "--protocol", "bop19", "--out", str(Path(tmp) / "out"),
+            "--no-progress", "--no-plots",
+        ]  # fmt: skip
+        load0 = os.getloadavg()
+        t0 = time.perf_counter()
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        elapsed = time.perf_counter() - t0
+        usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu_s = usage.ru_utime + usage.ru_stime
+        ok = proc.returncode == 0
+        if not ok:
+            print(proc.stderr[-3000:], file=sys.stderr)
+        else:
+            print("\n".join(proc.stdout.splitlines()[-14:]))
+            m = json.loads((Path(tmp) / "out" / "metrics.json").read_text())
+            c = m["counts"]
+            print(
+                f"images {BOP19_IMAGES}, targets {c['targets']}, estimates in file {c['estimates_in_file']}, "
+                f"evaluated {c['estimates_evaluated']}"
+            )
+            print("step timing (s):", json.dumps(m["timing_s"]))
+    print(
+        f"sempose eval --protocol bop19 (VSD on) at YCB-V size: {elapsed:.2f} s wall (budget "
+        f"{BOP19_BUDGET_S:.0f} s, exit {proc.returncode}), CPU {cpu_s:.1f} s, {os.cpu_count()} cores "
+        f"({_cpu_name()}), load average before {load0[0]:.2f}, after {os.getloadavg()[0]:.2f}"
+    )
+    summary = {
+        "benchmark": "eval-bop19",
+        "figures": [
+            {
+                "name": "sempose eval bop19 incl. VSD, 900 images / 4,123 targets / 20,000 estimates",
+                "value": round(elapsed, 3),
+                "unit": "s",
+                "baseline": BOP19_BUDGET_S,
+                "baseline_name": "target budget: 2 minutes on 2 cores",
+                "ratio": round(elapsed / BOP19_BUDGET_S, 4),
+                "target": "<= 1.0",
+                "pass": bool(ok and elapsed < BOP19_BUDGET_S),
+            }
+        ],
+    }
+    print(json.dumps(summary))
+    return 0 if ok else 1
+
+
 def main() -> int:
     if "--ycbv-scale" in sys.argv[1:]:
         return main_ycbv_scale()
+    if "--bop19" in sys.argv[1:]:
+        return main_bop19()
     with tempfile.TemporaryDirectory(prefix="sempose_bench_eval_") as tmp:
         root = Path(tmp) / "bench"
         t0 = time.perf_counter()

@@ -585,3 +585,14 @@ def test_vsd_renders_the_rotation_as_given():
     np.testing.assert_allclose(got, ref(Re), atol=1e-12)
     U, _, Vt = np.linalg.svd(Re)
     assert not np.allclose(ref(U @ Vt), got)  # the nearest rotation gives other errors
+
+
+def test_glossary_lists_every_metric_once():
+    from sempose.evaluation.names import METRICS, label
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "metrics.md").read_text()
+    for m in METRICS.values():
+        assert f"| {m.name} | `{m.key}` |" in doc, m.key
+    names = [m.name for m in METRICS.values()]
+    assert len(set(names)) == len(names)
+    assert label("mean_add_or_adds_recall_0.1d") == "mean ADD(-S) 0.1d" and label("nope") == "nope"

@@ -10,7 +10,10 @@ usable from Python::
     ev.evaluate(Results.from_records(preds)).metrics["overall"]["auc_adds_vocap"]
 
 **Targets**: ``test_targets_bop19.json`` when present (or ``targets=``), else every GT object
-of every image with ``visib_fract >= 0.1``. GT instances below ``visib_gt_min`` are never matched.
+of every image with ``visib_fract >= visib_gt_min``. The *valid* GT instances of a target are its
+``inst_count`` most visible ones (``visib_gt_min = -1``, the ``bop19`` preset, as bop_toolkit), or
+those with ``visib_fract >= visib_gt_min``, at most ``inst_count``; only they are matched, and
+they are what the recalls count (bop_toolkit ``score.py``; docs/metrics.md).
 **Matching** exactly as bop_toolkit's ``match_poses`` (per error type and **per threshold**;
 :mod:`sempose.evaluation.matching`): per (image, object) the top ``inst_count`` estimates by
 score; at each threshold, greedy by descending score to the unmatched valid GT with the lowest
@@ -32,9 +35,12 @@ symmetric-object set. :func:`read_image_list` /
   ``symmetric_obj_ids`` (objects scored with ADD-S in ADD(-S)) and ``symmetric_source``,
   ``targets_source``, ``models_dir`` and ``models_info`` (the file used), ``matching`` (the rule
   in words), ``rotation_tolerance``, ``protocol_summary``, ``thresholds`` (all thresholds
-  used, ``mspd_scale`` = image_width / 640: an MSPD error ``e`` is correct
-  below ``τ·mspd_scale``, i.e. bop_toolkit's ``e·640/width < τ``).
-- ``counts``: ``targets`` (sum of inst_count), ``target_groups``, ``gt_below_visib_gt_min``,
+  used, ``mspd_scale`` = image_width / 640; the tests are bop_toolkit's: ``mssd / diameter < θ``,
+  ``mspd · 640 / image_width < θ``), ``valid_gt_rule`` (in words), ``warnings`` (targets with
+  fewer GT instances than inst_count).
+- ``counts``: ``targets`` (valid GT instances), ``inst_count_sum``,
+  ``targets_with_fewer_gt_than_inst_count``, ``gt_beyond_inst_count`` (eligible by visibility
+  but beyond inst_count), ``target_groups``, ``gt_below_visib_gt_min``,
   ``estimates_in_file``, ``estimates_not_in_targets`` (ignored: image/object is not a target),
   ``estimates_beyond_inst_count`` (ignored: below the top inst_count), ``estimates_evaluated``,
   ``matched``, ``missed`` (= targets − matched).

@@ -378,8 +378,9 @@ class Evaluator:
         if c.vsd_enabled:
             t0 = time.perf_counter()
             vsd = vsd_scores(
-                gt, self.models_ds, self.split, self.models_info, c, results, selection.ests, pairs
-            )
+                gt, self.models_ds, self.split, self.models_info, c, results, selection.ests, pairs,
+                fallback=self.dataset if self.models_ds is not self.dataset else None,
+            )  # fmt: skip
             timing["vsd"] = time.perf_counter() - t0
         res = aggregate(
             gt,

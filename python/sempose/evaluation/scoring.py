@@ -212,10 +212,13 @@ def vsd_scores(
     results: Results,
     ests: npt.NDArray[np.int64],
     pairs: PairTable,
+    fallback: BopDataset | None = None,
 ) -> dict[str, Any]:
     """AR_VSD (BOP19) per object and overall, or a note why it was not computed; ``models``: the
     dataset whose ``models_dir`` holds the evaluation models (``models_eval/`` where present, as
-    for the other errors and bop_toolkit). ``errors`` (M, T): the VSD error of every pair per τ."""
+    for the other errors and bop_toolkit; ``fallback``'s ``models/`` for an object whose evaluation
+    model is a point set, which cannot be drawn). ``errors`` (M, T): the VSD error of every pair
+    per τ."""
     import trimesh
 
     from sempose.evaluation.vsd import VsdRenderer
@@ -237,12 +240,27 @@ def vsd_scores(
         settings["note"] = f"not computed: no depth image {sp.depth_path(*missing[0])}"
         return {"overall": {"ar_vsd": None}, "per_object": {}, "settings": settings, "errors": None}
     meshes = []
+    point_sets: list[int] = []
     for oid in gt.obj_ids:
         path = models.model_path(oid)
         try:
-            meshes.append(trimesh.load(path, force="mesh", process=False))
+            mesh = trimesh.load(path, force="mesh", process=False)
+            if not len(getattr(mesh, "faces", ())) and fallback is not None:
+                # a point set (no faces) cannot be drawn: the dataset's models/ mesh instead
+                point_sets.append(oid)
+                path = fallback.model_path(oid)
+                mesh = trimesh.load(path, force="mesh", process=False)
         except Exception as exc:  # trimesh raises many types on a bad file
             raise DatasetError(f"{path}: cannot load the model for VSD: {exc}") from None
+        if not len(getattr(mesh, "faces", ())):
+            raise DatasetError(f"{path}: the model for VSD has no faces (a point set cannot be drawn)")
+        meshes.append(mesh)
+    if point_sets:
+        settings["models_dir"] = (
+            f"{models.models_dir.name} (objects {', '.join(map(str, point_sets))}: "
+            f"{fallback.models_dir.name if fallback is not None else '?'}, their "
+            f"{models.models_dir.name} PLY has no faces)"
+        )
     model_index = {o: i for i, o in enumerate(gt.obj_ids)}
     vr = VsdRenderer(meshes)
     m = len(pairs)
