@@ -1,4 +1,4 @@
-"""Pretrained backbones (issue 15 item 1): weights from a file made here, torchvision names through
+"""Pretrained backbones: weights from a file made here, torchvision names through
 the torch hub cache, the offline error, frozen BN + frozen stages, SyncBatchNorm under DDP."""
 
 from __future__ import annotations
@@ -89,7 +89,7 @@ def test_frozen_parameters_get_no_gradient_and_do_not_move(weight_file) -> None:
 def test_trainer_optimises_only_trainable_parameters(weight_file, tmp_path) -> None:
     """Through the Trainer's AdamW (weight decay 5e-4): the frozen stages stay bit-identical."""
     from sempose.train.trainer import Trainer
-    from train_helpers import ToyData, toy_config
+    from support.toy_training import ToyData, toy_config
 
     _, path = weight_file
 
@@ -110,7 +110,7 @@ def test_trainer_optimises_only_trainable_parameters(weight_file, tmp_path) -> N
         return {"loss": loss}
 
     from sempose.data.dataset import ResumableSampler
-    from train_helpers import toy_collate
+    from support.toy_training import toy_collate
 
     cfg = toy_config(iterations=2, batch_size=2)
     net = Net()

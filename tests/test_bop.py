@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from bop_fixtures import HEIGHT, K_DEFAULT, WIDTH, make_dataset
 from sempose.data.bop import BopDataset, BopWriter, compute_model_info
 from sempose.errors import DatasetError, InvalidInputError
+from support.bop_data import HEIGHT, K_DEFAULT, WIDTH, make_dataset
 
 
 def test_round_trip_annotations(tiny_bop):
@@ -151,44 +151,44 @@ def test_missing_split(tiny_bop):
         BopDataset(tiny_bop.root).split("train_pbr")
 
 
-def test_corrupt_scene_camera(tiny_bop):
-    p = tiny_bop.root / "test" / "000002" / "scene_camera.json"
+def test_corrupt_scene_camera(tiny_bop_copy):
+    p = tiny_bop_copy.root / "test" / "000002" / "scene_camera.json"
     p.write_text('{ "0": ')
     with pytest.raises(DatasetError, match=r"000002/scene_camera.json: invalid JSON at line 1"):
-        BopDataset(tiny_bop.root).split("test")
+        BopDataset(tiny_bop_copy.root).split("test")
 
 
-def test_bad_cam_k(tiny_bop):
-    p = tiny_bop.root / "test" / "000001" / "scene_camera.json"
+def test_bad_cam_k(tiny_bop_copy):
+    p = tiny_bop_copy.root / "test" / "000001" / "scene_camera.json"
     p.write_text(json.dumps({"0": {"cam_K": [1, 2, 3], "depth_scale": 1}}))
     with pytest.raises(DatasetError, match=r"scene_camera.json: image 0 cam_K has 3 values, expected 9"):
-        BopDataset(tiny_bop.root).split("test")
+        BopDataset(tiny_bop_copy.root).split("test")
 
 
-def test_missing_scene_gt(tiny_bop):
-    (tiny_bop.root / "test" / "000001" / "scene_gt.json").unlink()
-    sp = BopDataset(tiny_bop.root).split("test")
+def test_missing_scene_gt(tiny_bop_copy):
+    (tiny_bop_copy.root / "test" / "000001" / "scene_gt.json").unlink()
+    sp = BopDataset(tiny_bop_copy.root).split("test")
     with pytest.raises(DatasetError, match=r"000001/scene_gt.json: file not found"):
         sp.gts(1, 0)
 
 
-def test_gt_info_count_mismatch(tiny_bop):
-    p = tiny_bop.root / "test" / "000001" / "scene_gt_info.json"
+def test_gt_info_count_mismatch(tiny_bop_copy):
+    p = tiny_bop_copy.root / "test" / "000001" / "scene_gt_info.json"
     raw = json.loads(p.read_text())
     raw["2"] = raw["2"][:-1]
     p.write_text(json.dumps(raw))
-    sp = BopDataset(tiny_bop.root).split("test")
+    sp = BopDataset(tiny_bop_copy.root).split("test")
     with pytest.raises(DatasetError, match=r"scene_gt_info.json: image 2: 3 records, scene_gt.json has 4"):
         sp.gts(1, 2)
 
 
-def test_bad_gt_field(tiny_bop):
-    p = tiny_bop.root / "test" / "000002" / "scene_gt.json"
+def test_bad_gt_field(tiny_bop_copy):
+    p = tiny_bop_copy.root / "test" / "000002" / "scene_gt.json"
     raw = json.loads(p.read_text())
     del raw["4"][1]["cam_t_m2c"]
     p.write_text(json.dumps(raw))
     with pytest.raises(DatasetError, match=r"scene_gt.json: image 4 gt 1: missing or bad field 'cam_t_m2c'"):
-        BopDataset(tiny_bop.root).split("test").gts(2, 4, info=False)
+        BopDataset(tiny_bop_copy.root).split("test").gts(2, 4, info=False)
 
 
 def test_image_not_in_split(tiny_bop):
@@ -197,46 +197,46 @@ def test_image_not_in_split(tiny_bop):
         sp.rgb(1, 1)
 
 
-def test_missing_and_corrupt_images(tiny_bop):
-    sp = BopDataset(tiny_bop.root).split("test")
-    (tiny_bop.root / "test" / "000001" / "depth" / "000002.png").unlink()
+def test_missing_and_corrupt_images(tiny_bop_copy):
+    sp = BopDataset(tiny_bop_copy.root).split("test")
+    (tiny_bop_copy.root / "test" / "000001" / "depth" / "000002.png").unlink()
     with pytest.raises(DatasetError, match=r"depth/000002.png: file not found"):
         sp.depth(1, 2)
-    (tiny_bop.root / "test" / "000001" / "rgb" / "000004.png").write_bytes(b"not a png")
+    (tiny_bop_copy.root / "test" / "000001" / "rgb" / "000004.png").write_bytes(b"not a png")
     with pytest.raises(DatasetError, match=r"rgb/000004.png: cannot decode image"):
         sp.rgb(1, 4)
-    (tiny_bop.root / "test" / "000001" / "mask_visib" / "000000_000001.png").unlink()
+    (tiny_bop_copy.root / "test" / "000001" / "mask_visib" / "000000_000001.png").unlink()
     with pytest.raises(DatasetError, match=r"mask_visib/000000_000001.png: file not found"):
         sp.mask_visib(1, 0, 1)
 
 
-def test_missing_model_and_bad_info(tiny_bop):
-    ds = BopDataset(tiny_bop.root)
-    (tiny_bop.root / "models" / "obj_000002.ply").unlink()
+def test_missing_model_and_bad_info(tiny_bop_copy):
+    ds = BopDataset(tiny_bop_copy.root)
+    (tiny_bop_copy.root / "models" / "obj_000002.ply").unlink()
     with pytest.raises(DatasetError, match=r"obj_000002.ply: model file not found"):
         ds.model(2)
-    (tiny_bop.root / "models" / "obj_000003.ply").write_bytes(b"ply\nformat garbage\n")
+    (tiny_bop_copy.root / "models" / "obj_000003.ply").write_bytes(b"ply\nformat garbage\n")
     with pytest.raises(DatasetError, match=r"obj_000003.ply: cannot read PLY"):
         ds.model_points(3)
-    p = tiny_bop.root / "models" / "models_info.json"
+    p = tiny_bop_copy.root / "models" / "models_info.json"
     p.write_text(json.dumps({"1": {"diameter": -3}}))
     with pytest.raises(DatasetError, match=r"models_info.json: object 1: diameter must be positive"):
-        BopDataset(tiny_bop.root).models_info  # noqa: B018
+        BopDataset(tiny_bop_copy.root).models_info  # noqa: B018
 
 
-def test_bad_targets(tiny_bop):
-    p = tiny_bop.root / "test_targets_bop19.json"
+def test_bad_targets(tiny_bop_copy):
+    p = tiny_bop_copy.root / "test_targets_bop19.json"
     p.write_text(json.dumps([{"scene_id": 1, "im_id": 0, "obj_id": 1}]))
     with pytest.raises(
         DatasetError, match=r"test_targets_bop19.json: target 0: missing or bad field 'inst_count'"
     ):
-        BopDataset(tiny_bop.root).targets()
+        BopDataset(tiny_bop_copy.root).targets()
 
 
-def test_missing_camera(tiny_bop):
-    (tiny_bop.root / "camera.json").unlink()
+def test_missing_camera(tiny_bop_copy):
+    (tiny_bop_copy.root / "camera.json").unlink()
     with pytest.raises(DatasetError, match=r"camera.json: file not found"):
-        BopDataset(tiny_bop.root).camera  # noqa: B018
+        BopDataset(tiny_bop_copy.root).camera  # noqa: B018
 
 
 def test_writer_rejects_bad_input(tmp_path):

@@ -1,4 +1,4 @@
-"""bop_toolkit's rules on real BOP files (issue 14 items 1-2, issue 16 items 7-8):
+"""bop_toolkit's rules on real BOP files (docs/design.md, "BOP formats"):
 
 - rotations orthonormal only to ~1e-2 (as real GT and result files are) are read and scored
   as given; clearly-not-rotations are errors naming file and line; the strict check stays on
@@ -17,13 +17,13 @@ import pytest
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from bop_fixtures import HEIGHT, K_DEFAULT, WIDTH, make_meshes
 from sempose import metrics
 from sempose.data.bop import BopWriter
 from sempose.data.results import READ_ROTATION_TOL, Results, read_results, write_results
 from sempose.errors import DatasetError, InvalidInputError
 from sempose.evaluation import EvalConfig, PairTable, evaluate
 from sempose.evaluation.matching import effective_errors, match_at
+from support.bop_data import HEIGHT, K_DEFAULT, WIDTH, make_meshes
 
 HEADER = "scene_id,im_id,obj_id,score,R,t,time\n"
 
@@ -331,7 +331,7 @@ def test_gt_beyond_tolerance_or_reflection_names_the_file(tmp_path):
         EvalConfig(rot_tol=-1)
 
 
-# ---- issue 16 items 7-8: strict ids, errors naming the file or object ------------------------------
+# ---- strict ids, errors naming the file or object -----------------------------------------------------
 
 
 @pytest.mark.parametrize(

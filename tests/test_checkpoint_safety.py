@@ -1,4 +1,4 @@
-"""Checkpoint files (issue 16, item 8): a file that a safe load refuses is named as not a sempose
+"""Checkpoint files: a file that a safe load refuses is named as not a sempose
 checkpoint (no advice to load it unsafely); ``.tmp`` files of a killed save are removed by the
 next save or resume in that folder, while a file being written and symlinks are left alone."""
 
@@ -15,7 +15,7 @@ import torch
 
 from sempose.errors import DatasetError
 from sempose.train import checkpoint as ckpt_io
-from train_helpers import toy_config, toy_trainer
+from support.toy_training import toy_config, toy_trainer
 
 
 class _Evil:

@@ -1,5 +1,5 @@
-"""The ``sempose`` command line as a user meets it (issue 16 items 2, 5-8; issue 19 item 4):
-no silent overwrite, no path outside ``--out``, bad values refused at parse time, one-line errors,
+"""The ``sempose`` command line as a user meets it: no silent
+overwrite, no path outside ``--out``, bad values refused at parse time, one-line errors,
 and one style of help (defaults, examples, the pipeline order, no markup)."""
 
 from __future__ import annotations
@@ -16,8 +16,7 @@ import pytest
 import yaml
 
 from sempose.cli import COMMANDS, main
-from test_predict import tiny_cfg
-from train_helpers import make_tiny_synth
+from support.tiny import BASE_CONFIG, make_tiny_synth, tiny_model, tiny_train_config
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -51,7 +50,7 @@ def _synth(out: Path, *extra: str) -> int:
     return main(args)
 
 
-# -- issue 16 item 2: no silent overwrite ----------------------------------------------------------
+# -- no silent overwrite -----------------------------------------------------------------------------
 
 
 @pytest.fixture(scope="module")
@@ -60,7 +59,7 @@ def tiny_root(tmp_path_factory):
 
 
 def test_train_refuses_an_existing_run_unless_resume_or_overwrite(tiny_root, tmp_path, capsys) -> None:
-    cfg = tiny_cfg(tiny_root, iterations=1)
+    cfg = tiny_train_config(tiny_root, iterations=1)
     cfg["data"]["val"]["max_images"] = 1
     (tmp_path / "c.yaml").write_text(yaml.safe_dump(cfg))
     out = tmp_path / "run"
@@ -109,7 +108,7 @@ def test_synth_refuses_an_existing_dataset_and_overwrite_leaves_nothing_stale(tm
     assert {t["obj_id"] for t in targets} <= {2} and {t["scene_id"] for t in targets} == {0}
 
 
-# -- issue 16 item 5: nothing escapes --out ---------------------------------------------------------
+# -- nothing escapes --out --------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("method", ["../../evil", "a/b", "", "..", "my_method"])
@@ -138,7 +137,7 @@ def test_split_names_are_one_path_component(argv, tmp_path, capsys) -> None:
     assert not (tmp_path / "d").exists() and not (tmp_path.parent / "x").exists()
 
 
-# -- issue 16 item 6: silent wrong settings -----------------------------------------------------------
+# -- no silent wrong settings: bad values refused at parse time --------------------------------------
 
 
 @pytest.mark.parametrize(
@@ -179,10 +178,7 @@ def checkpoint(tmp_path_factory):
     from sempose.model import build_model
     from sempose.train import checkpoint as ckpt_io
 
-    model = build_model(
-        "sempose-r18-cpu", objects=[1, 2, 3], input_size=[64, 48], neck={"channels": 16},
-        head={"gn_groups": 4, "num_convs": 1}, postprocess={"score_thresh": 0.0, "max_detections": 2},
-    )  # fmt: skip
+    model = build_model(BASE_CONFIG, **tiny_model(postprocess={"max_detections": 2}))
     path = tmp_path_factory.mktemp("ck") / "best.pt"
     ckpt_io.save_atomic(
         {"format": ckpt_io.FORMAT, "version": ckpt_io.VERSION, "model_config": model.cfg.to_dict(),
@@ -205,7 +201,7 @@ def test_predict_on_an_empty_split_is_an_error_not_nan(checkpoint, tiny_root, tm
     assert "empty" in printed.err and "no images" in printed.err
 
 
-# -- issue 16 item 7: one line, not a traceback -------------------------------------------------------
+# -- one line, not a traceback -----------------------------------------------------------------------
 
 
 @pytest.mark.parametrize(
@@ -271,7 +267,7 @@ def test_corrupt_rgb_in_a_training_worker_is_one_line_naming_the_file(tiny_root,
     shutil.copytree(tiny_root, root)
     bad = sorted((root / "train_pbr" / "000000" / "rgb").glob("*.png"))[1]
     bad.write_bytes(b"\x89PNG\r\n\x1a\n not an image")
-    cfg = tiny_cfg(root, iterations=2, batch_size=2)
+    cfg = tiny_train_config(root, iterations=2, batch_size=2)
     cfg["data"]["num_workers"] = 1
     cfg["data"]["visibility_cache"] = None
     (tmp_path / "c.yaml").write_text(yaml.safe_dump(cfg))
@@ -282,7 +278,7 @@ def test_corrupt_rgb_in_a_training_worker_is_one_line_naming_the_file(tiny_root,
     assert err.startswith("sempose train: error: ") and str(bad) in err
 
 
-# -- issue 16 item 8: repeated stems, defaults in --help ----------------------------------------------
+# -- repeated stems, defaults in --help --------------------------------------------------------------
 
 
 def test_images_with_the_same_stem_get_distinct_outputs(tmp_path) -> None:
@@ -343,7 +339,7 @@ def test_help_states_every_default(command) -> None:
         assert "default: " in text, f"{command} {action.option_strings[-1]}: no default in {text!r}"
 
 
-# -- issue 19 item 4: one CLI ------------------------------------------------------------------------
+# -- one CLI: the same option names for the same concepts in every command ---------------------------
 
 
 def test_demo_uses_dataset_root_and_object_ids_with_old_spellings_hidden(tmp_path, capsys) -> None:

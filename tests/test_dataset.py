@@ -151,12 +151,12 @@ def test_visible_mask_strategy_passes_masks(tiny_bop) -> None:
         np.testing.assert_array_equal(v > 0, m)
 
 
-def test_missing_dataset_and_corrupt_image_errors(tiny_bop, tmp_path) -> None:
+def test_missing_dataset_and_corrupt_image_errors(tiny_bop_copy, tmp_path) -> None:
     with pytest.raises(DatasetError, match="nowhere"):
         BopDataset(tmp_path / "nowhere")
     with pytest.raises(DatasetError, match="train_pbr"):
-        BopDataset(tiny_bop.root).split("train_pbr")
-    split = BopDataset(tiny_bop.root).split("test")
+        BopDataset(tiny_bop_copy.root).split("train_pbr")
+    split = BopDataset(tiny_bop_copy.root).split("test")
     path = split.rgb_path(1, 0)
     path.write_bytes(b"\x89PNG\r\n\x1a\n garbage")
     ds = BopTrainDataset([(split, 1.0)], [1, 2, 3], input_size=(64, 48), assign_fn=Recorder())
@@ -188,7 +188,7 @@ def test_sampler_order_mixing_and_shards() -> None:
 
 def test_rust_assigner_with_and_without_preprocess_cache(tmp_path) -> None:
     from sempose.labels import preprocess_split
-    from train_helpers import make_tiny_synth
+    from support.tiny import make_tiny_synth
 
     split = BopDataset(make_tiny_synth(tmp_path / "synth")).split("train_pbr")
     live = BopTrainDataset([(split, 1.0)], [1, 2, 3], input_size=(160, 120))

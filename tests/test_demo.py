@@ -10,14 +10,14 @@ import pytest
 
 from sempose.cli import main
 from sempose.demo import DemoConfig, plan_steps, run_demo
+from support.tiny import NARROW, set_args
 
 TINY = [
     "schedule.batch_size=2",
     "schedule.log_every=1",
     "data.num_workers=0",
     "data.val.max_images=2",
-    "model_overrides.neck.channels=16",
-    "model_overrides.head.gn_groups=4",
+    *set_args(NARROW),
 ]
 
 

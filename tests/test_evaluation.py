@@ -12,7 +12,6 @@ import pytest
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from bop_fixtures import WIDTH, make_dataset
 from sempose.data.bop import BopDataset
 from sempose.data.results import Results, write_results
 from sempose.errors import DatasetError
@@ -25,6 +24,7 @@ from sempose.evaluation import (
     greedy_match,
     write_report,
 )
+from support.bop_data import WIDTH, make_dataset
 
 # ---- independent reference (numpy / scipy only) -----------------------------------------------
 
@@ -84,7 +84,8 @@ def ref_match(M, th):
 
 
 def ref_evaluate(root, split, ests, sym_ids, targets=None, vmin=0.1, models_dir="models"):
-    """Straightforward re-implementation of DESIGN §5 (bop_toolkit's rules) with nested loops:
+    """Straightforward re-implementation of bop_toolkit's rules (docs/design.md, "Metrics and
+    protocols") with nested loops:
     per (image, object) the error matrix of the top inst_count estimates x valid GTs; recall
     at every threshold by per-threshold matching (:func:`ref_match`)."""
     ds = BopDataset(root, models_dir)

@@ -17,28 +17,29 @@ from sempose.export import FULL_OUTPUTS, RAW_OUTPUTS, OnnxSEMPose, export_onnx
 from sempose.geometry_torch import ray_rotation
 from sempose.model import build_model
 from sempose.predict import SEMPose as Predictor
+from support.tiny import BASE_CONFIG, merged, tiny_model
 
 W, H = 128, 96
 
 
-def tiny_model(seed: int = 0, **overrides) -> torch.nn.Module:
+#: The tiny network with other object ids, a larger input and a prior of 0.2 (a random network
+#: scores around it, so there is something to post-process).
+EXPORT_CHANGES = {
+    "objects": [3, 7, 9],
+    "input_size": [W, H],
+    "head": {"prior_prob": 0.2},
+    "postprocess": {"score_thresh": 0.2, "topk_candidates": 40, "pre_nms_topk": 80, "max_detections": 15},
+}
+
+
+def export_model(seed: int = 0, **changes) -> torch.nn.Module:
     torch.manual_seed(seed)
-    model = build_model(
-        "sempose-r18-cpu",
-        **overrides,
-        objects=[3, 7, 9],
-        input_size=[W, H],
-        neck={"channels": 16},
-        # prior 0.2: a random network scores around it, so there is something to post-process
-        head={"gn_groups": 4, "prior_prob": 0.2},
-        postprocess={"score_thresh": 0.2, "topk_candidates": 40, "pre_nms_topk": 80, "max_detections": 15},
-    )
-    return model.eval()
+    return build_model(BASE_CONFIG, **tiny_model(**merged(EXPORT_CHANGES, changes))).eval()
 
 
 @pytest.fixture(scope="module")
 def model() -> torch.nn.Module:
-    return tiny_model()
+    return export_model()
 
 
 @pytest.fixture(scope="module")
@@ -80,7 +81,7 @@ def test_full_export_matches_pytorch_postprocess(model, full_onnx):
 
 
 def test_allocentric_full_export_applies_the_ray_rotation(tmp_path):
-    model = tiny_model(1, coder={"rotation_frame": "allocentric"})
+    model = export_model(1, coder={"rotation_frame": "allocentric"})
     path = export_onnx(model, tmp_path / "allo.onnx", postprocess="full")
     sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     x = torch.rand(1, 3, H, W, generator=torch.Generator().manual_seed(8))
@@ -92,7 +93,7 @@ def test_allocentric_full_export_applies_the_ray_rotation(tmp_path):
     )
     np.testing.assert_allclose(got["R"], ref["R"].numpy(), atol=1e-5)
     # and the PyTorch rotation is the ray rotation of t times the decoded code
-    ego = tiny_model(1)
+    ego = export_model(1)
     ego.load_state_dict(model.state_dict())
     ref_ego = ego.eval().predict(x, K)[0]
     torch.testing.assert_close(ref["t"], ref_ego["t"])
@@ -115,7 +116,7 @@ def test_raw_export_dynamic_batch(model, tmp_path):
 
 
 def test_export_leaves_model_mode_and_weights(tmp_path):
-    model = tiny_model(1).train()
+    model = export_model(1).train()
     before = {k: v.clone() for k, v in model.state_dict().items()}
     export_onnx(model, tmp_path / "m.onnx", postprocess="none")
     assert model.training
@@ -140,7 +141,7 @@ def test_onnx_predictor_matches_torch_predictor(model, full_onnx):
 
 def test_bad_mode_and_model():
     with pytest.raises(InvalidInputError, match="postprocess"):
-        export_onnx(tiny_model(), "x.onnx", postprocess="nms")
+        export_onnx(export_model(), "x.onnx", postprocess="nms")
     with pytest.raises(InvalidInputError, match="model"):
         export_onnx(torch.nn.Conv2d(3, 3, 1), "x.onnx")
 
@@ -148,7 +149,7 @@ def test_bad_mode_and_model():
 def test_cli_export_from_checkpoint(tmp_path, capsys):
     from sempose import checkpoint as ckpt_io
 
-    model = tiny_model(2)
+    model = export_model(2)
     ck = tmp_path / "best.pt"
     ckpt_io.save_atomic(
         {"format": ckpt_io.FORMAT, "version": ckpt_io.VERSION, "model_config": model.cfg.to_dict(),

@@ -3,9 +3,9 @@
 NaN/Inf, degenerate or empty inputs, raises ``InvalidInputError`` (never a panic, a segfault or
 another exception).
 
-Structure (table-driven; add a module ``tests/ffi_cases_<area>.py`` for new bindings)
--------------------------------------------------------------------------------------
-Every module ``tests/ffi_cases_*.py`` defines two dicts keyed by the public name in
+Structure (table-driven; add a module ``tests/support/ffi_cases/<area>.py`` for new bindings)
+--------------------------------------------------------------------------------------------
+Every module of ``tests/support/ffi_cases/`` defines two dicts keyed by the public name in
 ``sempose._geom`` — ``"func"`` for a function, ``"Class"`` for a constructor and
 ``"Class.method"`` for a method:
 
@@ -25,7 +25,7 @@ Every module ``tests/ffi_cases_*.py`` defines two dicts keyed by the public name
     types, mismatched lengths, …). ``thunk()`` must raise ``InvalidInputError`` whose message
     matches ``regex`` (``re.search``), which should name the argument (and shape).
 
-Also accepted (the form of ``ffi_cases_visibility.py``): ``CASES: list[tuple[str, callable, type,
+Also accepted (the form of ``ffi_cases/visibility.py``): ``CASES: list[tuple[str, callable, type,
 str]]`` of ``(label, thunk, exception, regex)``; each case is attributed to the ``_geom`` bindings
 its ``thunk`` names (``thunk.__code__.co_names``), and ``exception`` must be
 ``InvalidInputError`` or a subclass.
@@ -42,22 +42,16 @@ import inspect
 import math
 import pkgutil
 import re
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+import support.ffi_cases
 from sempose import _geom
 
-HERE = Path(__file__).resolve().parent
-if str(HERE) not in sys.path:
-    sys.path.insert(0, str(HERE))
-
 MODULES = [
-    importlib.import_module(m.name)
-    for m in pkgutil.iter_modules([str(HERE)])
-    if m.name.startswith("ffi_cases_")
+    importlib.import_module(f"{support.ffi_cases.__name__}.{m.name}")
+    for m in pkgutil.iter_modules(support.ffi_cases.__path__)
 ]
 VALID: dict = {}
 CASES: dict = {}
@@ -109,13 +103,13 @@ def public_bindings() -> set[str]:
 
 
 def test_ffi_case_modules_exist():
-    assert any(m.__name__ == "ffi_cases_geometry" for m in MODULES)
-    assert any(m.__name__ == "ffi_cases_metrics" for m in MODULES)
+    names = {m.__name__.rsplit(".", 1)[-1] for m in MODULES}
+    assert {"geometry", "metrics"} <= names, names
 
 
 def test_every_binding_is_covered():
     missing = sorted(public_bindings() - set(VALID) - set(CASES))
-    assert not missing, f"no FFI error case for: {missing} (add them to a tests/ffi_cases_*.py)"
+    assert not missing, f"no FFI error case for: {missing} (add them to a module of tests/support/ffi_cases/)"
     unknown = sorted((set(VALID) | set(CASES)) - public_bindings())
     assert not unknown, f"FFI cases name bindings that do not exist: {unknown}"
 

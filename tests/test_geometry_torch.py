@@ -6,9 +6,9 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from rotation_refs import ray_rotation_reference
 from sempose import geometry as g
 from sempose import geometry_torch as gt
+from support.rotation_refs import ray_rotation_reference
 
 TOL = 1e-6
 K = np.array([[572.4, 0.0, 325.3], [0.0, 573.6, 242.0], [0.0, 0.0, 1.0]])

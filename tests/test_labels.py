@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 
 from sempose import InvalidInputError, geometry
 from sempose.labels import assign_targets, assign_targets_batch, mask_maps, num_points, visibility_maps
-from test_visibility_scenes import occlusion_scene
+from support.scenes import occlusion_scene
 
 K = np.array([[500.0, 0.0, 160.0], [0.0, 500.0, 120.0], [0.0, 0.0, 1.0]])
 STRIDES = (8, 16, 32, 64, 128)

@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from sempose.labels import assign_targets
 from sempose.model import build_model
-from test_model_reference import render_cuboids
+from support.scenes import render_cuboids
 
 SIZE = 128
 K = np.array([[150.0, 0.0, 63.5], [0.0, 150.0, 63.5], [0.0, 0.0, 1.0]])

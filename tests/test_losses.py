@@ -7,12 +7,12 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from rotation_refs import ray_rotation_reference
 from sempose import InvalidInputError
 from sempose import geometry as g
 from sempose.model.coder import PoseCoder
 from sempose.model.config import LossConfig
 from sempose.model.losses import SEMPoseLoss, chordal_loss, geodesic_loss, quaternion_loss
+from support.rotation_refs import ray_rotation_reference
 
 K = np.array([[500.0, 0, 160.0], [0, 500.0, 120.0], [0, 0, 1]])
 P, C = 6, 3

@@ -1,5 +1,5 @@
-"""The module-level metric functions keep the models they prepared (issue 16: one call must not
-rebuild the model): the kept model must never be served for other points or symmetries, and
+"""The module-level metric functions keep the models they prepared (so that one call per
+estimate does not rebuild the model): the kept model must never be served for other points or symmetries, and
 ADD-S stays the exact nearest-neighbour mean (scipy reference) for near and gross estimates."""
 
 from __future__ import annotations
@@ -74,7 +74,7 @@ def test_kept_models_follow_the_inputs() -> None:
 
 
 def test_add_s_exact_on_degenerate_clouds_and_far_queries() -> None:
-    """The leaf-by-leaf search (issue 18) against scipy on clouds that stress it: a single
+    """The leaf-by-leaf nearest-neighbour search against scipy on clouds that stress it: a single
     point, two, just past one leaf, all on a plane or a line, every point twice, and
     estimates metres away from the truth."""
     rng = np.random.default_rng(5)

@@ -18,7 +18,8 @@ from sempose.model.backbone import ResNetBackbone
 from sempose.model.config import BackboneConfig
 from sempose.model.heads import IterativeHead, Tower
 from sempose.model.tsfpn import TSFM
-from test_model_reference import reference_assign
+from support.reference_assign import reference_assign
+from support.tiny import BASE_CONFIG, narrow
 
 H, W = 75, 100  # odd sizes on purpose
 K = np.array([[120.0, 0, 49.5], [0, 120.0, 37.0], [0, 0, 1]])
@@ -32,7 +33,7 @@ def _seed():
 
 def _small(name, ablations=()):
     """The shipped config at reduced width (the structure, not the width, is under test)."""
-    return load_config(name, {"neck": {"channels": 16}, "head": {"gn_groups": 4}}, list(ablations))
+    return load_config(name, narrow(), list(ablations))
 
 
 def _targets(cfg):
@@ -260,9 +261,7 @@ def test_backbone_width_scales_every_stage():
     r50 = ResNetBackbone(BackboneConfig(name="resnet50", width=0.25))
     assert r50.out_channels == (128, 256, 512)
     assert [f.shape[1] for f in r50(torch.rand(1, 3, 64, 64))] == [128, 256, 512]
-    model = build_model(
-        "sempose-r18-cpu", backbone={"width": 0.5}, neck={"channels": 16}, head={"gn_groups": 4}
-    )
+    model = build_model(BASE_CONFIG, **narrow(backbone={"width": 0.5}))
     out = model(torch.rand(1, 3, 64, 80))
     assert out["cls_logits"].shape[0] == 1
     with pytest.raises(ConfigError, match="backbone.width"):
@@ -281,7 +280,7 @@ def test_fewer_levels_match_the_assigner(levels):
     from sempose.model.config import REGRESS_RANGES
 
     assert REGRESS_RANGES == DEFAULT_REGRESS_RANGES
-    small = {"neck": {"channels": 16, "levels": levels}, "head": {"gn_groups": 4}}
+    small = narrow(neck={"levels": levels})
     cfg = load_config("sempose-r18-cpu", small)
     assert cfg.strides == (8, 16, 32, 64, 128)[:levels]
     assert cfg.regress_ranges[-1][1] == math.inf and cfg.regress_ranges[:-1] == REGRESS_RANGES[: levels - 1]

@@ -7,9 +7,9 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from rotation_refs import ray_rotation_reference
 from sempose import geometry as g
 from sempose.model.coder import PoseCoder, matrix_to_quaternion
+from support.rotation_refs import ray_rotation_reference
 
 K = np.array([[1066.8, 0, 313.0], [0, 1067.5, 241.3], [0, 0, 1]])
 

@@ -1,133 +1,14 @@
-"""Test-only helpers for the model tests: a small numpy reference label assigner (FCOS centre
-sampling) producing the target format of ``sempose.labels.assign_targets``, and a synthetic
-scene renderer (coloured cuboids with known poses, cv2.fillConvexPoly). Their own checks are
-below; other test modules import them."""
+"""Checks of the model tests' references: the numpy reference assigner
+(:mod:`support.reference_assign`) and the cuboid renderer (:mod:`support.scenes`)."""
 
 from __future__ import annotations
 
-import math
-
-import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from sempose import geometry as g
-
-STRIDES = (8, 16, 32, 64, 128)
-RANGES = ((-1.0, 64.0), (64.0, 128.0), (128.0, 256.0), (256.0, 512.0), (512.0, math.inf))
-
-
-def level_sizes(height: int, width: int) -> list[tuple[int, int]]:
-    return [(math.ceil(height / s), math.ceil(width / s)) for s in STRIDES]
-
-
-def reference_assign(
-    image_size: tuple[int, int],
-    boxes: np.ndarray,
-    labels: np.ndarray,
-    R: np.ndarray,
-    t: np.ndarray,
-    K: np.ndarray,
-    radius: float = 1.5,
-    focal_ref: float = g.DEFAULT_FOCAL_REF,
-) -> dict[str, np.ndarray]:
-    """FCOS centre sampling over P3..P7 (level-major, row-major); smallest box wins; regress
-    ranges inclusive on both ends (mmdet)."""
-    height, width = image_size
-    anchors = np.concatenate([g.anchor_points(height, width, s) for s in STRIDES])
-    strides = np.concatenate(
-        [np.full(math.ceil(height / s) * math.ceil(width / s), float(s)) for s in STRIDES]
-    )
-    lo = np.concatenate([np.full(h * w, RANGES[i][0]) for i, (h, w) in enumerate(level_sizes(height, width))])
-    hi = np.concatenate([np.full(h * w, RANGES[i][1]) for i, (h, w) in enumerate(level_sizes(height, width))])
-    P = len(anchors)
-    gt_index = np.full(P, -1, dtype=np.int64)
-    best_area = np.full(P, np.inf)
-    for gi, (x1, y1, x2, y2) in enumerate(boxes):
-        l, tt, r, b = anchors[:, 0] - x1, anchors[:, 1] - y1, x2 - anchors[:, 0], y2 - anchors[:, 1]
-        ltrb = np.stack([l, tt, r, b], 1)
-        inside = ltrb.min(1) > 0
-        m = ltrb.max(1)
-        cx, cy = (x1 + x2) / 2, (y1 + y2) / 2
-        near = (np.abs(anchors[:, 0] - cx) < radius * strides) & (
-            np.abs(anchors[:, 1] - cy) < radius * strides
-        )
-        cand = inside & near & (m >= lo) & (m <= hi)  # inclusive, as mmdet FCOS
-        area = (x2 - x1) * (y2 - y1)
-        take = cand & (area < best_area)
-        gt_index[take] = gi
-        best_area[take] = area
-    pos = gt_index >= 0
-    lab = np.where(pos, labels[np.maximum(gt_index, 0)], -1).astype(np.int64)
-    gi = np.maximum(gt_index, 0)
-    bx = boxes[gi]
-    box_t = (
-        np.stack(
-            [
-                anchors[:, 0] - bx[:, 0],
-                anchors[:, 1] - bx[:, 1],
-                bx[:, 2] - anchors[:, 0],
-                bx[:, 3] - anchors[:, 1],
-            ],
-            1,
-        )
-        / strides[:, None]
-    )
-    rot6d = g.matrix_to_rot6d(g.as_f64(R[gi]))
-    trans = g.encode_translation(g.as_f64(t[gi]), anchors, strides, g.as_f64(K), focal_ref)
-    zero = ~pos
-    box_t[zero] = 0
-    rot6d[zero] = 0
-    trans[zero] = 0
-    return {
-        "labels": lab,
-        "gt_index": gt_index,
-        "box_targets": box_t.astype(np.float32),
-        "rot6d": rot6d.astype(np.float32),
-        "trans": trans.astype(np.float32),
-        "anchors": anchors.astype(np.float32),
-        "strides": strides.astype(np.float32),
-    }
-
-
-CUBOID_FACES = ((0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3))
-FACE_COLOURS = ((230, 40, 40), (40, 200, 60), (40, 80, 230), (230, 220, 40), (220, 60, 220), (40, 220, 220))
-
-
-def render_cuboids(
-    size: tuple[int, int],
-    K: np.ndarray,
-    objects: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
-    seed: int = 0,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Renders cuboids ``(half_extents (3,) mm, R, t mm)`` with one colour per face (painter's
-    algorithm) on a noisy grey background. Returns ``(rgb uint8 (H,W,3), boxes (N,4) x1y1x2y2)``."""
-    h, w = size
-    rng = np.random.default_rng(seed)
-    img = np.clip(rng.normal(110, 12, (h, w, 3)), 0, 255).astype(np.uint8)
-    faces = []
-    boxes = []
-    for ext, R, t in objects:
-        corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float) * ext
-        cam = corners @ R.T + t
-        uv = cam[:, :2] / cam[:, 2:] * np.diag(K)[:2] + K[:2, 2]
-        boxes.append([uv[:, 0].min(), uv[:, 1].min(), uv[:, 0].max(), uv[:, 1].max()])
-        for fi, f in enumerate(CUBOID_FACES):
-            n = np.cross(cam[f[1]] - cam[f[0]], cam[f[2]] - cam[f[0]])
-            centre = cam[list(f)].mean(0)
-            if np.dot(n, centre) < 0:  # facing the camera (outward normals)
-                faces.append((centre[2], uv[list(f)], FACE_COLOURS[fi]))
-    for _, poly, colour in sorted(faces, key=lambda x: -x[0]):
-        cv2.fillConvexPoly(img, np.round(poly * 16).astype(np.int32), colour, lineType=cv2.LINE_AA, shift=4)
-    return img, np.array(boxes, float)
-
-
-def random_pose(rng: np.random.Generator, depth: float) -> tuple[np.ndarray, np.ndarray]:
-    R = Rotation.random(random_state=int(rng.integers(1 << 30))).as_matrix()
-    return R, np.array([rng.uniform(-80, 80), rng.uniform(-80, 80), depth])
-
-
-# ---- checks of the helpers themselves ------------------------------------------------------
+from support.reference_assign import level_sizes, reference_assign
+from support.scenes import FACE_COLOURS, render_cuboids
 
 
 def test_reference_assigner_format_and_codes():

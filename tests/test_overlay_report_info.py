@@ -1,4 +1,4 @@
-"""Issue 19: symmetry-aware rotation error, overlays that show right and wrong, the report's
+"""Symmetry-aware rotation error, overlays that show right and wrong, the report's
 facts / references / names, and ``sempose info`` on checkpoints and run folders."""
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from sempose.overlay import (
     scored_estimates,
     silhouette_contours,
 )
+from support.tiny import BASE_CONFIG, tiny_model
 
 # ---------------------------------------------------------------------------------------------
 # symmetry-aware rotation error
@@ -135,15 +136,15 @@ def test_predict_overlay_label_is_white_on_dark():
 # report
 
 
-def test_report_has_facts_references_names_and_tiles(tiny_bop, tmp_path):
+def test_report_has_facts_references_names_and_tiles(tiny_bop_copy, tmp_path):
     from sempose.report import DEMO_REFERENCE, PAPER_REFERENCE, machine_facts, write_report
 
-    info = json.loads((tiny_bop.root / "models" / "models_info.json").read_text())
+    info = json.loads((tiny_bop_copy.root / "models" / "models_info.json").read_text())
     info["1"]["name"] = "brick"
-    (tiny_bop.root / "models" / "models_info.json").write_text(json.dumps(info))
+    (tiny_bop_copy.root / "models" / "models_info.json").write_text(json.dumps(info))
     recs = [{"scene_id": s, "im_id": i, "obj_id": g["obj_id"], "score": 0.9, "R": g["R"], "t": g["t"],
-             "time": 0.0} for (s, i), gts in sorted(tiny_bop.gt.items()) for g in gts]  # fmt: skip
-    m = evaluate(tiny_bop.root, Results.from_records(recs), "test", progress=False).metrics
+             "time": 0.0} for (s, i), gts in sorted(tiny_bop_copy.gt.items()) for g in gts]  # fmt: skip
+    m = evaluate(tiny_bop_copy.root, Results.from_records(recs), "test", progress=False).metrics
     tile = tmp_path / "t.png"
     import cv2
 
@@ -168,21 +169,21 @@ def test_report_has_facts_references_names_and_tiles(tiny_bop, tmp_path):
 
 
 @pytest.fixture
-def run_folder(tmp_path, tiny_bop):
+def run_folder(tmp_path, tiny_bop_copy):
     from sempose.model import load_config
     from sempose.model.sempose import SEMPose
     from sempose.train import checkpoint as ckpt_io
 
-    info = json.loads((tiny_bop.root / "models" / "models_info.json").read_text())
+    info = json.loads((tiny_bop_copy.root / "models" / "models_info.json").read_text())
     info["2"]["name"] = "tube"
-    (tiny_bop.root / "models" / "models_info.json").write_text(json.dumps(info))
-    cfg = load_config("sempose-r18-cpu", {"objects": [1, 2], "input_size": [96, 64],
-                                          "neck": {"channels": 16}, "head": {"gn_groups": 4}})  # fmt: skip
+    (tiny_bop_copy.root / "models" / "models_info.json").write_text(json.dumps(info))
+    cfg = load_config(BASE_CONFIG, tiny_model(objects=[1, 2], input_size=[96, 64]))
     model = SEMPose(cfg)
     run = tmp_path / "run"
     ckpt_io.save_atomic(
         {"format": "sempose-checkpoint", "version": 1, "model_config": cfg.to_dict(), "obj_ids": [1, 2],
-         "config": {"data": {"root": str(tiny_bop.root)}, "schedule": {"iterations": 50, "batch_size": 4}},
+         "config": {"data": {"root": str(tiny_bop_copy.root)},
+                    "schedule": {"iterations": 50, "batch_size": 4}},
          "model": model.state_dict(), "step": 37, "epoch": 1, "metrics": {}},
         run / "latest.pt",
     )  # fmt: skip

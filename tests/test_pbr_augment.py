@@ -1,4 +1,4 @@
-"""PBR augmentation as the peers (issue 15 item 5): LM-O's config replaces backgrounds from an image
+"""PBR augmentation as the published methods do it: LM-O's config replaces backgrounds from an image
 folder in the training pipeline (outside the union of every object's mask_visib), and asks for
 the folder clearly."""
 

@@ -12,40 +12,7 @@ import torch
 
 from sempose.errors import ConfigError, DatasetError
 from sempose.geometry import scale_intrinsics
-from train_helpers import make_tiny_synth
-
-TINY_MODEL = {
-    "objects": [1, 2, 3],
-    "input_size": [64, 48],
-    "neck": {"channels": 16},
-    "head": {"gn_groups": 4, "num_convs": 1},
-    # an untrained net scores ~prior_prob: keep every candidate so the files are not empty
-    "postprocess": {"score_thresh": 0.0, "max_detections": 4},
-}
-
-
-def tiny_cfg(root, **schedule) -> dict:
-    sched = {
-        "iterations": 2,
-        "batch_size": 2,
-        "log_every": 1,
-        "val_every": 0,
-        "ckpt_every": 0,
-        "device": "cpu",
-    }
-    sched.update(schedule)
-    return {
-        "model": "sempose-r18-cpu",
-        "model_overrides": TINY_MODEL,
-        "data": {
-            "root": str(root),
-            "train": [{"split": "train_pbr"}],
-            "num_workers": 0,
-            "val": {"split": "test", "max_images": 3, "batch_size": 2},
-            "augment": {"scale": 0.1, "shift": 0.05},
-        },
-        "schedule": sched,
-    }
+from support.tiny import make_tiny_synth, tiny_train_config
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +26,7 @@ def trained(tmp_path_factory):
     base = tmp_path_factory.mktemp("pred")
     root = make_tiny_synth(base / "tiny")
     out = base / "run"
-    (base / "tiny.yaml").write_text(yaml.safe_dump(tiny_cfg(root)))
+    (base / "tiny.yaml").write_text(yaml.safe_dump(tiny_train_config(root)))
     rc = main(["train", "--config", str(base / "tiny.yaml"), "--out", str(out), "--no-progress"])
     assert rc == 0
     return root, out

@@ -1,6 +1,6 @@
 """Predict with a model that actually detects: the real Trainer overfits a 2-image fixture (one
 object per image), then :class:`sempose.predict.SEMPose` must find each object with the right
-id, box and translation (issue 16: the other predict tests check shapes of an untrained net)."""
+id, box and translation (the other predict tests check shapes of an untrained net)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from sempose.synth import CameraSpec, SynthConfig, generate
 from sempose.synth.scenes import SceneConfig
 from sempose.train.config import config_from_dict
 from sempose.train.run import build_trainer
-from test_predict import tiny_cfg
+from support.tiny import tiny_train_config
 
 
 def _iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -34,7 +34,7 @@ def test_overfit_model_detects_its_training_objects(tmp_path) -> None:
             camera=cam, scene=scene,
         )  # fmt: skip
         root = generate(tmp_path / "d", syn, progress=False).root
-        d = tiny_cfg(root, iterations=80, batch_size=2)
+        d = tiny_train_config(root, iterations=80, batch_size=2)
         d["data"]["val"]["split"] = None
         d["data"]["augment"] = {"enabled": False}
         d["optim"] = {"lr": 1e-2, "warmup_frac": 0.1}

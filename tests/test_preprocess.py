@@ -21,7 +21,7 @@ from sempose.labels.cache import (
     read_scene_cache,
     scene_key,
 )
-from test_visibility_scenes import occlusion_scene
+from support.scenes import occlusion_scene
 
 K = np.array([[500.0, 0.0, 160.0], [0.0, 500.0, 120.0], [0.0, 0.0, 1.0]])
 
@@ -144,7 +144,7 @@ def test_loader_uses_cache_only_when_valid(split) -> None:
 
 
 def test_regenerated_rgb_with_the_same_gt_invalidates_the_cache(split) -> None:
-    """Issue 16 item 3: the key covers the rgb files (size, mtime), not only the GT files."""
+    """The key covers the rgb files (size, mtime), not only the GT files."""
     import cv2
 
     preprocess_split(split, workers=1, progress=False)

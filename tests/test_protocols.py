@@ -1,5 +1,6 @@
-"""``sempose eval --protocol bop19|ycbv-posecnn|lmo`` presets and ``sempose targets`` (issue 14
-item 3): settings of each preset, its headline numbers, keyframe-list conversion."""
+"""``sempose eval --protocol bop19|ycbv-posecnn|lmo`` presets and ``sempose targets``
+(docs/design.md, "Metrics and protocols"): settings of each preset, its headline numbers,
+keyframe-list conversion."""
 
 from __future__ import annotations
 
@@ -8,11 +9,11 @@ import json
 import numpy as np
 import pytest
 
-from bop_fixtures import make_dataset
 from sempose.cli import main
 from sempose.data.results import Results, write_results
 from sempose.errors import DatasetError
 from sempose.evaluation import POSECNN_YCBV_SYMMETRIC, evaluate, read_image_list
+from support.bop_data import make_dataset
 
 
 @pytest.fixture

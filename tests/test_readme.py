@@ -14,6 +14,7 @@ import subprocess
 from pathlib import Path
 
 from sempose.cli import main
+from support.tiny import NARROW, set_args
 
 REPO = Path(__file__).resolve().parents[1]
 README = REPO / "README.md"
@@ -45,8 +46,7 @@ TINY_TRAIN = [
     "data.num_workers=0",
     "data.val.max_images=2",
     "data.val.batch_size=2",
-    "model_overrides.neck.channels=16",
-    "model_overrides.head.gn_groups=4",
+    *set_args(NARROW),
 ]
 
 

@@ -1,7 +1,7 @@
 """The README's real-data commands ("## Evaluating on YCB-V / LM-O"), extracted from README.md and
 run as written on generated datasets with the real files' quirks (:mod:`real_layout`):
 preprocess -> train a few steps -> (targets) -> predict -> eval under each protocol. Only the
-training is shrunk, by ``--set`` (TRAIN_SET). Bad files name the file (issue 14 item 5)."""
+training is shrunk, by ``--set`` (TRAIN_SET). Bad files name the file."""
 
 from __future__ import annotations
 
@@ -12,8 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from real_layout import make_real_layout
 from sempose.cli import main
+from support.real_layout import make_real_layout
+from support.tiny import narrow, set_args
 
 REPO = Path(__file__).resolve().parents[1]
 HEADING = "## Evaluating on YCB-V / LM-O"
@@ -24,9 +25,7 @@ TRAIN_SET = [
     "model_overrides.input_size=[128,96]",
     "model_overrides.backbone.weights=null",
     "model_overrides.backbone.width=0.25",
-    "model_overrides.neck.channels=16",
-    "model_overrides.neck.levels=3",
-    "model_overrides.head.gn_groups=4",
+    *set_args(narrow(neck={"levels": 3})),
     "schedule.iterations=2",
     "schedule.batch_size=2",
     "schedule.device=cpu",

@@ -1,5 +1,5 @@
 """The Python renderer wrapper raises the project exception on bad input. (The binding itself is
-covered by tests/ffi_cases_render.py, run by tests/test_ffi_errors.py.)"""
+covered by tests/support/ffi_cases/render.py, run by tests/test_ffi_errors.py.)"""
 
 import numpy as np
 import pytest

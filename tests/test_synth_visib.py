@@ -1,6 +1,6 @@
 """``sempose synth`` ground truth of an object cut by the image border: ``px_count_all``
 counts the whole silhouette and ``visib_fract`` = visible / whole, as bop_toolkit's
-``calc_gt_info`` (issue 14 item 4). Reference: the convex hull of the cube's projected corners
+``calc_gt_info``. Reference: the convex hull of the cube's projected corners
 (its exact silhouette), clipped to the image by Sutherland-Hodgman, areas by the shoelace
 formula."""
 

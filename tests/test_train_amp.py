@@ -1,6 +1,6 @@
-"""The training loop's CUDA paths, exercised on the CPU where torch allows it (issue 15 item 7):
-fp16 autocast + GradScaler (skip on overflow, scale back-off, checkpointed scale), and the
-channels_last input of the SEMPose step."""
+"""The training loop's CUDA paths, exercised on the CPU where torch allows it (a CPU-only CI must
+still catch a broken GPU path): fp16 autocast + GradScaler (skip on overflow, scale back-off,
+checkpointed scale), and the channels_last input of the SEMPose step."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import torch
 from torch import nn
 
 from sempose.train import checkpoint as ckpt_io
-from train_helpers import toy_config, toy_trainer
+from support.toy_training import toy_config, toy_trainer
 
 
 class _InfGrad(torch.autograd.Function):

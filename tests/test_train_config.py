@@ -90,7 +90,7 @@ def test_shipped_configs_load(name) -> None:
         assert cfg.data.num_workers >= 1
         assert cfg.data.val.metric == "add_or_adds_recall_0.1d"
         assert cfg.schedule.time_limit_min is not None and cfg.schedule.time_limit_min <= 30
-    if name != "synth-cpu":  # the paper's recipe (DESIGN §7)
+    if name != "synth-cpu":  # the paper's training recipe
         assert cfg.optim.lr == 4e-4 and cfg.optim.weight_decay == 5e-4 and cfg.optim.clip_grad_norm == 35
         assert cfg.schedule.batch_size == 16 and cfg.schedule.epochs == 150
         assert cfg.model == "sempose-r50"

@@ -8,7 +8,7 @@ import torch
 import torch.multiprocessing as mp
 
 from sempose import checkpoint as ckpt_io
-from train_helpers import ddp_worker, toy_config, toy_trainer
+from support.toy_training import ddp_worker, toy_config, toy_trainer
 
 
 def _free_port() -> int:

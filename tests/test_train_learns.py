@@ -1,6 +1,6 @@
 """The real :class:`Trainer` learns: its weights move and a held-out loss drops, also across a
-resume (issue 16, "Tests that can catch a broken trainer": with the optimiser step made a
-no-op, bit-exact resume and DDP = single process still hold, these do not)."""
+resume. These tests catch a broken trainer where the others cannot: with the optimiser step
+made a no-op, bit-exact resume and DDP = single process still hold, these do not."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import signal
 
 import torch
 
-from train_helpers import ToyData, toy_collate, toy_config, toy_step, toy_trainer
+from support.toy_training import ToyData, toy_collate, toy_config, toy_step, toy_trainer
 
 
 def _heldout_loss(model: torch.nn.Module) -> float:

@@ -12,7 +12,7 @@ import torch
 
 from sempose import checkpoint as ckpt_io
 from sempose.errors import ConfigError, DatasetError
-from train_helpers import toy_config, toy_step, toy_trainer
+from support.toy_training import toy_config, toy_step, toy_trainer
 
 
 def _records(out, kind="train"):

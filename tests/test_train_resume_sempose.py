@@ -7,13 +7,12 @@ import signal
 
 from sempose.train.config import config_from_dict
 from sempose.train.run import build_trainer
-from test_predict import tiny_cfg
-from train_helpers import make_tiny_synth
+from support.tiny import make_tiny_synth, tiny_train_config
 
 
 def test_resume_reproduces_sempose_losses(tmp_path) -> None:
     root = make_tiny_synth(tmp_path / "data", train_images=6)
-    d = tiny_cfg(root, iterations=5, batch_size=2)
+    d = tiny_train_config(root, iterations=5, batch_size=2)
     d["data"]["num_workers"] = 1
     d["data"]["val"]["split"] = None  # no validation: only the training trajectory matters here
     d["data"]["augment"].update({"color_prob": 1.0, "noise_prob": 0.5})

@@ -1,6 +1,7 @@
-"""Model selection without the test split (issue 15 item 3): held-out training scenes, no best.pt
-on a test split, the shipped configs, and the --print-config summary (the README's commands under
-"Training on YCB-V / LM-O"; the GPU check there: tests/test_gpu_check.py)."""
+"""Model selection without the test split (choosing a checkpoint on it would leak it): held-out
+training scenes, no best.pt on a test split, the shipped configs, and the --print-config summary
+(the README's commands under "Training on YCB-V / LM-O"; the GPU check there:
+tests/test_gpu_check.py)."""
 
 from __future__ import annotations
 
@@ -9,10 +10,11 @@ from pathlib import Path
 
 import pytest
 
-from bop_fixtures import make_dataset
 from sempose.errors import ConfigError
 from sempose.train.config import config_from_dict, is_test_split, load_config
-from train_helpers import toy_trainer
+from support.bop_data import make_dataset
+from support.tiny import BASE_CONFIG, tiny_model
+from support.toy_training import toy_trainer
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -61,13 +63,8 @@ def test_held_out_scenes_leave_training_and_are_the_validation_set(tmp_path) -> 
     make_dataset(root, split="train_pbr", n_scenes=3, n_images=2)
     cfg = config_from_dict(
         {
-            "model": "sempose-r18-cpu",
-            "model_overrides": {
-                "objects": [1, 2, 3],
-                "input_size": [64, 48],
-                "neck": {"channels": 16},
-                "head": {"gn_groups": 4, "num_convs": 1},
-            },
+            "model": BASE_CONFIG,
+            "model_overrides": tiny_model(),
             "data": {
                 "root": str(root),
                 "train": [{"split": "train_pbr"}],

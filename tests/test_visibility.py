@@ -1,6 +1,6 @@
-"""Visibility maps (DESIGN §4): each step against OpenCV / independent numpy references, the
-whole procedure against a transcription built from cv2 + a Python FastMBD, occlusion scenes,
-determinism and bad boxes."""
+"""Visibility maps (docs/design.md, "Visibility and labels"): each step against OpenCV / independent
+numpy references, the whole procedure against a transcription built from cv2 + a Python FastMBD,
+occlusion scenes, determinism and bad boxes."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import pytest
 
 from sempose import InvalidInputError, _geom
 from sempose.labels import MbdParams, VisibilityMap, visibility_maps, visibility_maps_batch
-from test_visibility_scenes import occlusion_scene
+from support.scenes import occlusion_scene
 
 RNG = np.random.default_rng(1234)
 
@@ -124,7 +124,9 @@ def test_fast_mbd_equals_reference() -> None:
 
 # ---- the whole procedure -----------------------------------------------------------------------
 def procedure_reference(image: np.ndarray, box: np.ndarray) -> np.ndarray:
-    """DESIGN §4 steps 2–6 from cv2 and the Python FastMBD, for a box whose margin is inside the image."""
+    """The visibility procedure after the box (docs/design.md, "Visibility and labels"): crop with a
+    5 % margin, resize to 150 px on the short side, blur, FastMBD from the border seeds, resize
+    back, from cv2 and the Python FastMBD, for a box whose margin is inside the image."""
     x0, y0 = math.floor(box[0]), math.floor(box[1])
     x1, y1 = math.ceil(box[2]), math.ceil(box[3])
     w, h = x1 - x0, y1 - y0

@@ -1,4 +1,4 @@
-"""Runs tests/ffi_cases_visibility.py: every bad input raises the stated project exception."""
+"""Runs tests/support/ffi_cases/visibility.py: every bad input raises the stated project exception."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import re
 
 import pytest
 
-from ffi_cases_visibility import CASES
+from support.ffi_cases.visibility import CASES
 
 
 @pytest.mark.parametrize("name,call,exc,pattern", CASES, ids=[c[0] for c in CASES])

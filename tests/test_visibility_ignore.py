@@ -1,5 +1,6 @@
-"""Positives only where the object is seen (issue 15 item 2): GT below ``min_visib_fract`` gets no
-positive and its candidate cells are ignored by the classification loss for its class."""
+"""Positives only where the object is seen (docs/design.md, "Visibility and labels"): GT below
+``min_visib_fract`` gets no positive and its candidate cells are ignored by the classification loss
+for its class."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """VSD (BOP19) with the Rust CPU renderer against an independent numpy VSD written here from
 Hodaň et al.'s definition on renders of the same renderer; and AR_VSD of ``protocol="bop19"``
-against a per-threshold reference (issue 14 item 3)."""
+against a per-threshold reference."""
 
 from __future__ import annotations
 
@@ -9,12 +9,12 @@ import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from bop_fixtures import make_dataset
 from sempose.data.bop import BopDataset
 from sempose.data.results import Results, write_results
 from sempose.evaluation import evaluate
 from sempose.evaluation.vsd import VsdRenderer
 from sempose.render import Renderer
+from support.bop_data import make_dataset
 
 
 def ref_vsd(depth_test, depth_est, depth_gt, K, delta, taus, diameter):

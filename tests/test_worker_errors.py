@@ -1,5 +1,5 @@
 """A bad sample in a DataLoader worker ends the run with a message naming the scene, image and
-object (issue 16, item 1): it used to hang forever, because the Rust core's exception (module
+object: it used to hang forever, because the Rust core's exception (module
 ``_geom``) could not be pickled back to the main process. Also a hung worker ends the run after
 ``data.loader_timeout_s``.
 
@@ -21,8 +21,7 @@ import pytest
 import yaml
 
 from sempose.errors import DatasetError, InvalidInputError
-from test_predict import tiny_cfg
-from train_helpers import make_tiny_synth
+from support.tiny import make_tiny_synth, tiny_train_config
 
 # far above the ~20 s CPU this takes; only a hang gets here (SEMPOSE_TEST_GUARD_S: to prove the test
 # on a build that hangs without waiting 5 minutes)
@@ -72,7 +71,7 @@ SCRIPT = textwrap.dedent(
     import json, sys
     import torch
     from sempose.cli import main
-    from train_helpers import HangingData, toy_config, toy_trainer
+    from support.toy_training import HangingData, toy_config, toy_trainer
 
     for name, cfg in json.loads(sys.argv[1]):
         rc = main(["train", "--config", cfg, "--out", cfg + ".run", "--no-progress"])
@@ -97,7 +96,7 @@ def test_bad_sample_in_a_worker_ends_the_run_naming_scene_image_object(tmp_path)
         root = tmp_path / case
         shutil.copytree(base, root)
         _corrupt(root, case)
-        d = tiny_cfg(root, iterations=1, batch_size=1, threads=1)
+        d = tiny_train_config(root, iterations=1, batch_size=1, threads=1)
         d["data"]["num_workers"] = 1  # the shipped configs use workers: the error must cross
         d["data"]["val"]["split"] = None
         cfg = tmp_path / f"{case}.yaml"

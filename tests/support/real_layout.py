@@ -1,4 +1,4 @@
-"""A small BOP dataset with the quirks of the real LM-O and YCB-V downloads (issue 14 item 5).
+"""A small BOP dataset with the quirks of the real LM-O and YCB-V downloads.
 
 :func:`make_real_layout` writes, with :class:`sempose.data.bop.BopWriter` and the Rust renderer:
 

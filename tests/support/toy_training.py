@@ -1,4 +1,5 @@
-"""Tiny model/dataset for trainer tests (no SEMPose network needed)."""
+"""A toy model and dataset for the trainer tests: the loop, resume, checkpoints, DDP and AMP are
+exercised without the SEMPose network (which :mod:`support.tiny` provides)."""
 
 from __future__ import annotations
 
@@ -115,23 +116,6 @@ def ddp_worker(rank: int, world: int, port: int, out: str) -> None:
     dist.destroy_process_group()
 
 
-def make_tiny_synth(root: Any, train_images: int = 4, test_images: int = 3, seed: int = 0) -> Any:
-    """A tiny `sempose synth` dataset (3 objects, 160x120, train_pbr + test) in a second or two."""
-    from sempose.synth import CameraSpec, SynthConfig, generate
-
-    cam = CameraSpec(width=160, height=120, fx=266.7, fy=266.9, cx=78.2, cy=60.3)
-    cfg = SynthConfig(
-        train_images=train_images,
-        test_images=test_images,
-        seed=seed,
-        num_objects=3,
-        target_faces=500,
-        workers=1,
-        camera=cam,
-    )
-    return generate(root, cfg, progress=False).root
-
-
 class HangingData(ToyData):
     """A dataset whose samples never come: a loader timeout must end the run. Importable, so a
     spawned DataLoader worker can unpickle it (a class defined in ``python -c`` cannot be)."""
@@ -140,4 +124,3 @@ class HangingData(ToyData):
         import time
 
         time.sleep(3600)
-

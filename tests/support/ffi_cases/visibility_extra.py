@@ -1,6 +1,6 @@
-"""FFI error cases for two visibility helpers that ffi_cases_visibility.py does not cover yet
+"""FFI error cases for two visibility helpers that visibility.py does not cover yet
 (added by the metrics engineer so that test_every_binding_is_covered passes; to be folded into
-ffi_cases_visibility.py by its owner). Structure: see test_ffi_errors.py."""
+visibility.py by its owner). Structure: see test_ffi_errors.py."""
 
 import numpy as np
 
