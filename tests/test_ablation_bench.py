@@ -99,6 +99,8 @@ def test_fill_block_replaces_only_between_markers(tmp_path):
     assert not ab.fill_block(tmp_path / "missing.md", "TABLE", "x")
 
 
+# slow: the ablation runner end to end: generation, a training subprocess, evaluation, plots
+@pytest.mark.slow
 def test_ablation_runner_end_to_end_and_reuses_finished_runs(tmp_path, capsys):
     """Tiny data and 2 steps: the runner trains, evaluates and writes ablation.json/md; a rerun
     reuses the finished run instead of training again."""

@@ -39,12 +39,15 @@ def tiny_config(out) -> DemoConfig:
     )
 
 
+# slow: the tests that read this run, ``sempose demo`` end to end (synth, preprocess, probe,
+# train, predict, eval, report)
 @pytest.fixture(scope="module")
 def demo_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
     return out, run_demo(tiny_config(out))
 
 
+@pytest.mark.slow
 def test_demo_writes_report_with_table(demo_run):
     out, res = demo_run
     md = (out / "report.md").read_text()
@@ -69,6 +72,7 @@ def test_demo_writes_report_with_table(demo_run):
     assert "ALL" in res.table and len(res.checks) == 2
 
 
+@pytest.mark.slow
 def test_demo_training_follows_the_plan(demo_run):
     out, res = demo_run
     plan = json.loads((out / "train" / "plan.json").read_text())
@@ -84,6 +88,7 @@ def test_demo_training_follows_the_plan(demo_run):
     assert set(state) >= {"data", "preprocess", "train", "predict", "eval"}
 
 
+@pytest.mark.slow
 def test_demo_rerun_reuses_everything(demo_run, capsys):
     out, _ = demo_run
     ckpt = out / "train" / "latest.pt"
@@ -111,6 +116,7 @@ def test_demo_rerun_reuses_everything(demo_run, capsys):
     assert after == stamps
 
 
+@pytest.mark.slow
 def test_demo_retrains_when_the_data_settings_change(demo_run, capsys):
     """New generator settings regenerate the data under the same root; the model of the old data
     must then be trained again, not resumed or reused (runs after the reuse test: it changes the run)."""

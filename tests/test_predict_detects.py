@@ -5,6 +5,7 @@ id, box and translation (the other predict tests check shapes of an untrained ne
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from sempose.data.bop import BopDataset
@@ -23,6 +24,8 @@ def _iou(a: np.ndarray, b: np.ndarray) -> float:
     return inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter)
 
 
+# slow: 80 training steps of the real network
+@pytest.mark.slow
 def test_overfit_model_detects_its_training_objects(tmp_path) -> None:
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # 2 threads on 2 busy cores are many times slower than 1

@@ -13,6 +13,8 @@ import shlex
 import subprocess
 from pathlib import Path
 
+import pytest
+
 from sempose.cli import main
 from support.tiny import NARROW, set_args
 
@@ -132,6 +134,8 @@ def test_commands_under_other_headings_have_their_test():
             assert naming, f"{heading}: no test file names it (expected {ELSEWHERE[heading]})"
 
 
+# slow: the README's whole chain: synth, preprocess, train, predict twice, eval, export
+@pytest.mark.slow
 def test_every_readme_command_runs(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     ran = []

@@ -80,6 +80,8 @@ def _run(argv: list[str], root: Path, tmp: Path) -> int:
     return main(argv)
 
 
+# slow: preprocess -> train -> predict -> eval under each protocol, per dataset
+@pytest.mark.slow
 @pytest.mark.parametrize("dataset", ["lmo", "ycbv"])
 def test_readme_commands_run_on_a_real_layout(tmp_path, dataset, capsys):
     cmds = readme_commands(dataset)

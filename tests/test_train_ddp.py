@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import socket
 
+import pytest
 import torch
 import torch.multiprocessing as mp
 
@@ -17,6 +18,8 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
+# slow: two spawned DDP processes (each imports torch and sets up gloo)
+@pytest.mark.slow
 def test_two_process_gloo_matches_single_process(tmp_path) -> None:
     out = tmp_path / "ddp"
     out.mkdir()

@@ -23,13 +23,16 @@ def _records(out, kind="train"):
     ]
 
 
-@pytest.mark.parametrize("workers", [0, 2])
+# slow with workers: two spawned loader workers per run, each imports torch
+@pytest.mark.parametrize("workers", [0, pytest.param(2, marks=pytest.mark.slow)])
 def test_resume_reproduces_loss_sequence_after_ctrl_c(tmp_path, workers) -> None:
-    cfg = toy_config()
-    cfg.data.num_workers = workers  # the data order must not depend on the loader workers
-    full = toy_trainer(cfg, tmp_path / "a").fit()
+    # The uninterrupted reference always runs in the main process: the data order must not
+    # depend on the loader workers (and a run with workers costs their start-up, seconds each).
+    full = toy_trainer(toy_config(), tmp_path / "a").fit()
     assert full.status == "finished" and full.step == full.total_steps == 12
     assert len(full.losses) == 12
+    cfg = toy_config()
+    cfg.data.num_workers = workers
 
     # Second run: Ctrl-C (a real SIGINT to this process) during step 4, i.e. mid-epoch.
     tr = toy_trainer(cfg, tmp_path / "b")

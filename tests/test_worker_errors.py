@@ -88,6 +88,8 @@ SCRIPT = textwrap.dedent(
 )
 
 
+# slow: a subprocess that starts four spawned loader workers (each imports torch)
+@pytest.mark.slow
 def test_bad_sample_in_a_worker_ends_the_run_naming_scene_image_object(tmp_path) -> None:
     base = make_tiny_synth(tmp_path / "clean", train_images=2, test_images=1)
     cases = ["negative_box", "zero_K", "behind_camera"]
