@@ -8,7 +8,7 @@ export PATH := $(abspath $(VENV))/bin:$(PATH)
 # Keep thread pools polite on small machines; users can override.
 export OMP_NUM_THREADS ?= 2
 
-.PHONY: all venv build test lint rust-test py-test stubtest wheel-check demo bench clean
+.PHONY: all venv build test test-fast lint rust-test py-test py-test-fast stubtest wheel-check demo bench clean
 
 all: build
 
@@ -40,14 +40,29 @@ rust-test:
 stubtest: build
 	$(PY) -m mypy.stubtest sempose._geom --allowlist scripts/stubtest-allowlist.txt
 
+# pytest spreads the test files over PYTEST_WORKERS processes (pytest-xdist; a file's tests stay
+# together and in order, so its module fixtures are built once), one torch thread each: on two
+# cores, two single-threaded workers finish well before one process with two threads.
+# PYTEST_WORKERS=0 runs everything in one process; PYTEST_ARGS adds options (-x, -k NAME, ...).
+PYTEST_WORKERS ?= 2
+PYTEST = OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(PY) -m pytest -q -n $(PYTEST_WORKERS) --dist loadfile $(PYTEST_ARGS)
+
 py-test: build
-	$(PY) -m pytest -q
+	$(PYTEST)
+
+# Without the tests marked slow (long synth -> train -> predict -> eval chains, learning runs,
+# spawned processes): see `markers` in pyproject.toml.
+py-test-fast: build
+	$(PYTEST) -m "not slow"
 
 # The built wheel in a fresh venv beside .venv's torch (no reinstall, no download): see the script.
 wheel-check: build
 	bash scripts/wheel_check.sh $(PY)
 
 test: lint rust-test build stubtest py-test wheel-check
+
+# Everything `make test` checks except the slow tests: for the edit-test loop.
+test-fast: lint rust-test build stubtest py-test-fast wheel-check
 
 demo: build
 	$(VENV)/bin/sempose demo
