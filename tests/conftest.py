@@ -1,13 +1,21 @@
-"""Shared fixtures: tiny BOP datasets written by the tests themselves (:mod:`support.bop_data`).
+"""Shared fixtures: tiny datasets written by the tests themselves and a tiny trained run.
 
-``tiny_bop`` is written once per session and shared, read-only: a test that changes its files
-(corrupts a JSON, removes an image, renames an object) takes ``tiny_bop_copy``, its own copy.
-Every test that took ``tiny_bop`` is checked afterwards to have left the files as they were, so
-a forgotten copy fails that test instead of leaking into later ones.
+Each dataset is written once per session (per worker under pytest-xdist) and shared, read-only:
+
+- ``tiny_bop`` (:mod:`support.bop_data`): a BOP test split written by ``BopWriter``, with the ground
+  truth it wrote;
+- ``tiny_synth`` (:func:`support.tiny.make_tiny_synth`): a ``sempose synth`` dataset;
+- ``tiny_run``: ``tiny_synth`` and a run of ``sempose train`` on it (the tiny network, 2 steps).
+
+A test that changes a dataset's files (corrupts a JSON, removes an image, writes a cache into it)
+takes ``tiny_bop_copy`` or ``tiny_synth_copy``, its own copy. Every test that took a shared dataset
+is checked afterwards to have left its files as they were, so a forgotten copy fails that test
+instead of leaking into later ones.
 """
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import shutil
@@ -16,8 +24,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from support.bop_data import TinyDataset, make_dataset
+from support.tiny import make_tiny_synth, tiny_train_config
 
 
 def _snapshot(root: Path) -> dict[str, tuple[int, int]]:
@@ -27,6 +37,16 @@ def _snapshot(root: Path) -> dict[str, tuple[int, int]]:
         for p in sorted(root.rglob("*"))
         if p.is_file()
     }
+
+
+@contextlib.contextmanager
+def _unchanged(root: Path, what: str) -> Iterator[None]:
+    """Fails the test if it changed, added or removed a file under ``root``."""
+    before = _snapshot(root)
+    yield
+    after = _snapshot(root)
+    changed = sorted(k for k in before.keys() | after.keys() if before.get(k) != after.get(k))
+    assert not changed, f"the test changed the shared {what}: {changed[:5]}"
 
 
 def _freeze(ds: TinyDataset) -> None:
@@ -47,7 +67,7 @@ def _freeze(ds: TinyDataset) -> None:
 
 @pytest.fixture(scope="session")
 def tiny_bop_session(tmp_path_factory) -> TinyDataset:
-    """The shared, read-only tiny dataset (use ``tiny_bop`` or ``tiny_bop_copy`` in tests)."""
+    """The shared, read-only tiny BOP dataset (tests take ``tiny_bop`` or ``tiny_bop_copy``)."""
     ds = make_dataset(tmp_path_factory.mktemp("tiny_bop") / "tiny")
     _freeze(ds)
     return ds
@@ -57,17 +77,57 @@ def tiny_bop_session(tmp_path_factory) -> TinyDataset:
 def tiny_bop(tiny_bop_session: TinyDataset) -> Iterator[TinyDataset]:
     """A 3-object, 2-scene, 3-images-per-scene test split with images, masks, depth and targets,
     shared by every test that only reads it."""
-    before = _snapshot(tiny_bop_session.root)
-    yield tiny_bop_session
-    after = _snapshot(tiny_bop_session.root)
-    changed = sorted(k for k in before.keys() | after.keys() if before.get(k) != after.get(k))
-    assert not changed, f"the test changed the shared tiny_bop (take tiny_bop_copy): {changed[:5]}"
+    with _unchanged(tiny_bop_session.root, "tiny_bop (take tiny_bop_copy to change it)"):
+        yield tiny_bop_session
 
 
 @pytest.fixture
 def tiny_bop_copy(tiny_bop_session: TinyDataset, tmp_path: Path) -> TinyDataset:
-    """The tiny dataset copied into the test's own folder, files and records: free to change."""
+    """The tiny BOP dataset copied into the test's own folder, files and records: free to change."""
     root = tmp_path / "tiny"
     shutil.copytree(tiny_bop_session.root, root)
     records = {k: copy.deepcopy(getattr(tiny_bop_session, k)) for k in ("gt", "camera", "targets")}
     return dataclasses.replace(tiny_bop_session, root=root, **records)
+
+
+@pytest.fixture(scope="session")
+def tiny_synth_session(tmp_path_factory) -> Path:
+    """The shared, read-only synthetic dataset (tests take ``tiny_synth`` or ``tiny_synth_copy``)."""
+    return make_tiny_synth(tmp_path_factory.mktemp("tiny_synth") / "tiny")
+
+
+@pytest.fixture
+def tiny_synth(tiny_synth_session: Path) -> Iterator[Path]:
+    """The root of a ``sempose synth`` dataset: 3 objects, 4 train_pbr and 3 test images of
+    160x120, shared by every test that only reads it."""
+    with _unchanged(tiny_synth_session, "tiny_synth (take tiny_synth_copy to change it)"):
+        yield tiny_synth_session
+
+
+@pytest.fixture
+def tiny_synth_copy(tiny_synth_session: Path, tmp_path: Path) -> Path:
+    """The synthetic dataset copied into the test's own folder: free to change."""
+    root = tmp_path / "tiny_synth"
+    shutil.copytree(tiny_synth_session, root)
+    return root
+
+
+@pytest.fixture(scope="session")
+def tiny_run_session(tiny_synth_session: Path, tmp_path_factory) -> tuple[Path, Path]:
+    from sempose.cli import main
+
+    base = tmp_path_factory.mktemp("tiny_run")
+    out = base / "run"
+    (base / "tiny.yaml").write_text(yaml.safe_dump(tiny_train_config(tiny_synth_session)))
+    assert main(["train", "--config", str(base / "tiny.yaml"), "--out", str(out), "--no-progress"]) == 0
+    return tiny_synth_session, out
+
+
+@pytest.fixture
+def tiny_run(tiny_run_session: tuple[Path, Path]) -> Iterator[tuple[Path, Path]]:
+    """``(dataset root, run folder)``: ``tiny_synth`` and the run of ``sempose train`` on it with
+    :func:`support.tiny.tiny_train_config` (2 steps, validation on 3 test images at the end;
+    labels from the Rust assigner, visible_mbd on the fly). Both are shared: read only."""
+    root, out = tiny_run_session
+    with _unchanged(root, "tiny_synth (take tiny_synth_copy to change it)"), _unchanged(out, "tiny_run"):
+        yield root, out

@@ -16,7 +16,7 @@ import pytest
 import yaml
 
 from sempose.cli import COMMANDS, main
-from support.tiny import BASE_CONFIG, make_tiny_synth, tiny_model, tiny_train_config
+from support.tiny import BASE_CONFIG, tiny_model, tiny_train_config
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -53,13 +53,8 @@ def _synth(out: Path, *extra: str) -> int:
 # -- no silent overwrite -----------------------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def tiny_root(tmp_path_factory):
-    return make_tiny_synth(tmp_path_factory.mktemp("cli") / "tiny", train_images=2, test_images=2)
-
-
-def test_train_refuses_an_existing_run_unless_resume_or_overwrite(tiny_root, tmp_path, capsys) -> None:
-    cfg = tiny_train_config(tiny_root, iterations=1)
+def test_train_refuses_an_existing_run_unless_resume_or_overwrite(tiny_synth, tmp_path, capsys) -> None:
+    cfg = tiny_train_config(tiny_synth, iterations=1)
     cfg["data"]["val"]["max_images"] = 1
     (tmp_path / "c.yaml").write_text(yaml.safe_dump(cfg))
     out = tmp_path / "run"
@@ -188,11 +183,8 @@ def checkpoint(tmp_path_factory):
     return path
 
 
-def test_predict_on_an_empty_split_is_an_error_not_nan(checkpoint, tiny_root, tmp_path, capsys) -> None:
-    import shutil
-
-    root = tmp_path / "r"
-    shutil.copytree(tiny_root, root)
+def test_predict_on_an_empty_split_is_an_error_not_nan(checkpoint, tiny_synth_copy, tmp_path, capsys) -> None:
+    root = tiny_synth_copy
     (root / "empty").mkdir()
     argv = ["predict", "--checkpoint", str(checkpoint), "--dataset-root", str(root), "--split", "empty"]
     rc = main([*argv, "--out", str(tmp_path / "o"), "--device", "cpu", "--no-progress"])
@@ -260,11 +252,8 @@ def test_os_errors_are_one_line_naming_the_file_and_debug_reraises(monkeypatch, 
         main(["info"])
 
 
-def test_corrupt_rgb_in_a_training_worker_is_one_line_naming_the_file(tiny_root, tmp_path, capsys) -> None:
-    import shutil
-
-    root = tmp_path / "r"
-    shutil.copytree(tiny_root, root)
+def test_corrupt_rgb_in_a_training_worker_is_one_line_naming_the_file(tiny_synth_copy, tmp_path, capsys):
+    root = tiny_synth_copy
     bad = sorted((root / "train_pbr" / "000000" / "rgb").glob("*.png"))[1]
     bad.write_bytes(b"\x89PNG\r\n\x1a\n not an image")
     cfg = tiny_train_config(root, iterations=2, batch_size=2)

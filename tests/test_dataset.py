@@ -186,11 +186,10 @@ def test_sampler_order_mixing_and_shards() -> None:
     assert len(a) == len(b) == 5 and set(a) | set(b) == set(range(9))
 
 
-def test_rust_assigner_with_and_without_preprocess_cache(tmp_path) -> None:
+def test_rust_assigner_with_and_without_preprocess_cache(tiny_synth_copy) -> None:
     from sempose.labels import preprocess_split
-    from support.tiny import make_tiny_synth
 
-    split = BopDataset(make_tiny_synth(tmp_path / "synth")).split("train_pbr")
+    split = BopDataset(tiny_synth_copy).split("train_pbr")  # the cache is written into the dataset
     live = BopTrainDataset([(split, 1.0)], [1, 2, 3], input_size=(160, 120))
     preprocess_split(split, workers=1, progress=False)
     cached = BopTrainDataset([(split, 1.0)], [1, 2, 3], input_size=(160, 120), visibility_cache="default")

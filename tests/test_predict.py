@@ -1,4 +1,5 @@
-"""Training the real network briefly, then predict -> eval round trip, API and overlays."""
+"""Training the real network briefly (the shared ``tiny_run``), then predict -> eval round trip, API
+and overlays."""
 
 from __future__ import annotations
 
@@ -12,28 +13,10 @@ import torch
 
 from sempose.errors import ConfigError, DatasetError
 from sempose.geometry import scale_intrinsics
-from support.tiny import make_tiny_synth, tiny_train_config
 
 
-@pytest.fixture(scope="module")
-def trained(tmp_path_factory):
-    """A tiny dataset and a checkpoint trained by `sempose train` for 2 steps (validation at the
-    end), labels from the Rust assigner (visible_mbd on the fly)."""
-    import yaml
-
-    from sempose.cli import main
-
-    base = tmp_path_factory.mktemp("pred")
-    root = make_tiny_synth(base / "tiny")
-    out = base / "run"
-    (base / "tiny.yaml").write_text(yaml.safe_dump(tiny_train_config(root)))
-    rc = main(["train", "--config", str(base / "tiny.yaml"), "--out", str(out), "--no-progress"])
-    assert rc == 0
-    return root, out
-
-
-def test_training_writes_logs_and_checkpoints(trained) -> None:
-    _, out = trained
+def test_training_writes_logs_and_checkpoints(tiny_run) -> None:
+    _, out = tiny_run
     recs = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
     train = [r for r in recs if r["kind"] == "train"]
     val = [r for r in recs if r["kind"] == "val"]
@@ -46,10 +29,10 @@ def test_training_writes_logs_and_checkpoints(trained) -> None:
     assert (out / "loss_curve.png").stat().st_size > 0
 
 
-def test_predict_eval_round_trip(trained, tmp_path) -> None:
+def test_predict_eval_round_trip(tiny_run, tmp_path) -> None:
     from sempose.cli import main
 
-    root, out = trained
+    root, out = tiny_run
     pred = tmp_path / "pred"
     rc = main(
         [
@@ -101,10 +84,10 @@ def test_predict_eval_round_trip(trained, tmp_path) -> None:
     assert metrics["counts"]["estimates_in_file"] == len(rows)
 
 
-def test_api_is_consistent_under_resize(trained) -> None:
+def test_api_is_consistent_under_resize(tiny_run) -> None:
     from sempose.predict import SEMPose
 
-    root, out = trained
+    root, out = tiny_run
     net = SEMPose.from_checkpoint(out / "latest.pt", device="cpu")
     from sempose.data.bop import BopDataset
 
@@ -126,11 +109,11 @@ def test_api_is_consistent_under_resize(trained) -> None:
         assert a.R.shape == (3, 3) and a.t.shape == (3,) and a.box.shape == (4,)
 
 
-def test_checkpoint_errors(trained, tmp_path) -> None:
+def test_checkpoint_errors(tiny_run, tmp_path) -> None:
     from sempose import checkpoint as ckpt_io
     from sempose.predict import SEMPose, read_rgb
 
-    _, out = trained
+    _, out = tiny_run
     ck = ckpt_io.load(out / "latest.pt")
     ck["model_config"]["neck"]["channels"] = 32  # a checkpoint whose weights belong to another config
     ckpt_io.save_atomic(ck, tmp_path / "other.pt")
@@ -164,13 +147,13 @@ def test_overlay_draws_projected_points() -> None:
     assert (boxed != 0).any()
 
 
-def test_gt_detections_written_by_predict_score_full_recall(trained, tmp_path) -> None:
+def test_gt_detections_written_by_predict_score_full_recall(tiny_run, tmp_path) -> None:
     """run_prediction's CSV (R row-major, t mm, ids) must mean to the evaluator what it means to us."""
     from sempose.data.bop import BopDataset
     from sempose.evaluation import Evaluator
     from sempose.predict import Detection, run_prediction, split_items
 
-    root, _ = trained
+    root, _ = tiny_run
     split = BopDataset(root).split("test")
     gt = {(s, i): split.gts(s, i) for s, i in split.image_ids}
 
@@ -191,11 +174,11 @@ def test_gt_detections_written_by_predict_score_full_recall(trained, tmp_path) -
     assert res.metrics["overall"]["add_or_adds_recall_0.1d"] == pytest.approx(100.0)
 
 
-def test_predict_on_image_files(trained, tmp_path, capsys) -> None:
+def test_predict_on_image_files(tiny_run, tmp_path, capsys) -> None:
     from sempose.cli import main
     from sempose.data.bop import BopDataset
 
-    root, out = trained
+    root, out = tiny_run
     split = BopDataset(root).split("test")
     imgs = tmp_path / "imgs"
     imgs.mkdir()

@@ -21,7 +21,7 @@ import pytest
 import yaml
 
 from sempose.errors import DatasetError, InvalidInputError
-from support.tiny import make_tiny_synth, tiny_train_config
+from support.tiny import tiny_train_config
 
 # far above the ~20 s CPU this takes; only a hang gets here (SEMPOSE_TEST_GUARD_S: to prove the test
 # on a build that hangs without waiting 5 minutes)
@@ -90,8 +90,8 @@ SCRIPT = textwrap.dedent(
 
 # slow: a subprocess that starts four spawned loader workers (each imports torch)
 @pytest.mark.slow
-def test_bad_sample_in_a_worker_ends_the_run_naming_scene_image_object(tmp_path) -> None:
-    base = make_tiny_synth(tmp_path / "clean", train_images=2, test_images=1)
+def test_bad_sample_in_a_worker_ends_the_run_naming_scene_image_object(tiny_synth, tmp_path) -> None:
+    base = tiny_synth
     cases = ["negative_box", "zero_K", "behind_camera"]
     runs = []
     for case in cases:
