@@ -131,3 +131,11 @@ def tiny_run(tiny_run_session: tuple[Path, Path]) -> Iterator[tuple[Path, Path]]
     root, out = tiny_run_session
     with _unchanged(root, "tiny_synth (take tiny_synth_copy to change it)"), _unchanged(out, "tiny_run"):
         yield root, out
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Runs the files that hold slow tests first, each file's tests in their order: under
+    pytest-xdist the long files start at once and the short ones fill the workers at the end,
+    instead of a long file starting last and running alone."""
+    slow_files = {item.path for item in items if item.get_closest_marker("slow")}
+    items.sort(key=lambda item: item.path not in slow_files)  # stable: file order is kept
