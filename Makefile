@@ -41,8 +41,8 @@ stubtest: build
 	$(PY) -m mypy.stubtest sempose._geom --allowlist scripts/stubtest-allowlist.txt
 
 # pytest spreads the test files over PYTEST_WORKERS processes (pytest-xdist; a file's tests stay
-# together and in order, so its module fixtures are built once), one torch thread each: on two
-# cores, two single-threaded workers finish well before one process with two threads.
+# together and in order, so its module fixtures are built once), one torch thread each: most
+# tests are single-threaded (small models, spawned processes), so one process leaves a core idle.
 # PYTEST_WORKERS=0 runs everything in one process; PYTEST_ARGS adds options (-x, -k NAME, ...).
 PYTEST_WORKERS ?= 2
 PYTEST = OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(PY) -m pytest -q -n $(PYTEST_WORKERS) --dist loadfile $(PYTEST_ARGS)
