@@ -1,10 +1,11 @@
 """Predict with a model that actually detects: the real Trainer overfits a 2-image fixture (one
 object per image), then :class:`sempose.predict.SEMPose` must find each object with the right
-id, box and translation (issue 16: the other predict tests check shapes of an untrained net)."""
+id, box and translation (the other predict tests check shapes of an untrained net)."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from sempose.data.bop import BopDataset
@@ -13,7 +14,7 @@ from sempose.synth import CameraSpec, SynthConfig, generate
 from sempose.synth.scenes import SceneConfig
 from sempose.train.config import config_from_dict
 from sempose.train.run import build_trainer
-from test_predict import tiny_cfg
+from support.tiny import tiny_train_config
 
 
 def _iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -23,6 +24,8 @@ def _iou(a: np.ndarray, b: np.ndarray) -> float:
     return inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter)
 
 
+# slow: 80 training steps of the real network
+@pytest.mark.slow
 def test_overfit_model_detects_its_training_objects(tmp_path) -> None:
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # 2 threads on 2 busy cores are many times slower than 1
@@ -34,7 +37,7 @@ def test_overfit_model_detects_its_training_objects(tmp_path) -> None:
             camera=cam, scene=scene,
         )  # fmt: skip
         root = generate(tmp_path / "d", syn, progress=False).root
-        d = tiny_cfg(root, iterations=80, batch_size=2)
+        d = tiny_train_config(root, iterations=80, batch_size=2)
         d["data"]["val"]["split"] = None
         d["data"]["augment"] = {"enabled": False}
         d["optim"] = {"lr": 1e-2, "warmup_frac": 0.1}
