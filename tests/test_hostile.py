@@ -19,8 +19,8 @@ import yaml
 
 from sempose.cli import main
 from sempose.errors import ConfigError, DatasetError, InvalidInputError
-from test_predict import tiny_cfg
-from train_helpers import make_tiny_synth
+from support.tiny import make_tiny_synth
+from support.tiny import tiny_train_config as tiny_cfg
 
 HEADER = "scene_id,im_id,obj_id,score,R,t,time\n"
 ROW = "1,0,1,0.5,1 0 0 0 1 0 0 0 1,0 0 500,0.1\n"
@@ -407,12 +407,12 @@ def test_bad_json_files_give_one_line_naming_the_file(tiny, tmp_path, content, w
 def test_depth_scale_must_be_a_positive_number(tiny, tmp_path, value) -> None:
     root = _copy_dataset(tiny, tmp_path / "d")
     _edit_json(root / "test" / "000000" / "scene_camera.json", lambda d: d["0"].update(depth_scale=value))
-    with pytest.raises(DatasetError, match="image 0: depth_scale must be a number > 0"):
+    with pytest.raises(DatasetError, match="image 0 depth_scale must be a finite number > 0"):
         _split(root)
     _edit_json(root / "camera.json", lambda d: d.update(depth_scale=value))
     from sempose.data.bop import BopDataset
 
-    with pytest.raises(DatasetError, match="camera.json: depth_scale must be a number > 0"):
+    with pytest.raises(DatasetError, match="camera.json: depth_scale must be a finite number > 0"):
         BopDataset(root).camera  # noqa: B018 - the property reads the file
 
 

@@ -14,8 +14,8 @@ import yaml
 
 from sempose.cli import main
 from sempose.errors import InvalidInputError
-from test_predict import tiny_cfg
-from train_helpers import make_tiny_synth
+from support.tiny import make_tiny_synth
+from support.tiny import tiny_train_config as tiny_cfg
 
 
 @pytest.fixture(scope="module")

@@ -140,7 +140,7 @@ def test_eval_help_lists_the_tables(capsys):
         assert f"  {name} " in epilog or f" {name} = " in epilog or f"{name}:" in epilog, name
     assert "symmetric in models_info 1, 13, 14, 16, 18, 19, 20, 21" in " ".join(epilog.split())
     assert max(map(len, epilog.splitlines())) <= 100
-    assert "(default: the protocol's, 0.1; ycbv-posecnn 0)" in " ".join(text.split())
+    assert "(default: the protocol's, 0.1; bop19 -1, ycbv-posecnn 0)" in " ".join(text.split())
 
 
 # ---- one rotation rule, one set of tolerances ---------------------------------------------------
@@ -161,7 +161,7 @@ def test_first_non_rotation_is_the_rule():
     R[1] = np.diag([1.0, 1.0, 1.06])  # |det - 1| = 0.06, max|R^T R - I| = 0.1236
     R[3] = np.diag([1.0, 1.0, -1.0])  # a reflection
     i, why = first_non_rotation(R, 0.1)
-    assert i == 1 and why.startswith(" (max|R^T R - I| = 0.124, |det R - 1| = 0.06, tolerance 0.1;")
+    assert i == 1 and why.startswith(" (max|R^T R - I| = 0.124, det R = 1.06; tolerance 0.1;")
     assert first_non_rotation(R[[0, 1, 2]], 0.13) is None  # within a looser tolerance
     i, why = first_non_rotation(R, 0.13)
     assert i == 3 and why.startswith(": det R = -1 <= 0")

@@ -1,5 +1,6 @@
-"""``sempose eval --protocol bop19|ycbv-posecnn|lmo`` presets and ``sempose targets`` (issue 14
-item 3): settings of each preset, its headline numbers, keyframe-list conversion."""
+"""``sempose eval --protocol bop19|ycbv-posecnn|lmo`` presets and ``sempose targets``
+(docs/design.md, "Metrics and protocols"): settings of each preset, its headline numbers,
+keyframe-list conversion."""
 
 from __future__ import annotations
 
@@ -8,11 +9,11 @@ import json
 import numpy as np
 import pytest
 
-from bop_fixtures import make_dataset
 from sempose.cli import main
 from sempose.data.results import Results, write_results
 from sempose.errors import DatasetError
 from sempose.evaluation import POSECNN_YCBV_SYMMETRIC, evaluate, read_image_list
+from support.bop_data import make_dataset
 
 
 @pytest.fixture
@@ -89,7 +90,7 @@ def test_presets(tiny, tmp_path):
     assert b["protocol_summary"]["ar_mssd"] == b["overall"]["ar_mssd"]
     assert b["protocol_summary"]["ar_vsd"] is None and b["protocol_summary"]["ar"] is None  # no depth
     assert "not computed" in b["thresholds"]["vsd"]["note"]
-    assert b["thresholds"]["visib_gt_min"] == 0.1
+    assert b["thresholds"]["visib_gt_min"] == -1.0  # bop_toolkit: the targets file decides
     y = evaluate(ds.root, path, protocol="ycbv-posecnn").metrics
     assert y["symmetric_obj_ids"] == list(POSECNN_YCBV_SYMMETRIC)
     assert y["thresholds"]["visib_gt_min"] == 0.0

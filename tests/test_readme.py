@@ -13,7 +13,10 @@ import shlex
 import subprocess
 from pathlib import Path
 
+import pytest
+
 from sempose.cli import main
+from support.tiny import NARROW, set_args
 
 REPO = Path(__file__).resolve().parents[1]
 README = REPO / "README.md"
@@ -45,8 +48,7 @@ TINY_TRAIN = [
     "data.num_workers=0",
     "data.val.max_images=2",
     "data.val.batch_size=2",
-    "model_overrides.neck.channels=16",
-    "model_overrides.head.gn_groups=4",
+    *set_args(NARROW),
 ]
 
 
@@ -132,6 +134,8 @@ def test_commands_under_other_headings_have_their_test():
             assert naming, f"{heading}: no test file names it (expected {ELSEWHERE[heading]})"
 
 
+# slow: the README's whole chain: synth, preprocess, train, predict twice, eval, export
+@pytest.mark.slow
 def test_every_readme_command_runs(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     ran = []

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import socket
 
+import pytest
 import torch
 import torch.multiprocessing as mp
 
 from sempose import checkpoint as ckpt_io
-from train_helpers import ddp_worker, toy_config, toy_trainer
+from support.toy_training import ddp_worker, toy_config, toy_trainer
 
 
 def _free_port() -> int:
@@ -17,6 +18,8 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
+# slow: two spawned DDP processes (each imports torch and sets up gloo)
+@pytest.mark.slow
 def test_two_process_gloo_matches_single_process(tmp_path) -> None:
     out = tmp_path / "ddp"
     out.mkdir()

@@ -64,6 +64,10 @@ ROTATION_TOL: float = _geom.ROTATION_TOL
 #: further than this from SO(3), or with ``det R <= 0``, is not a rotation.
 EVAL_ROTATION_TOL: float = _geom.EVAL_ROTATION_TOL
 
+#: Largest rotation tolerance any check accepts: up to 0.5, ``|det R − 1| <= tol`` keeps
+#: ``det R >= 0.5``; beyond it matrices far from any rotation would pass.
+MAX_ROTATION_TOL: float = _geom.MAX_ROTATION_TOL
+
 #: bop_toolkit's default discretisation step of continuous symmetries (radians): 315 steps.
 DEFAULT_MAX_SYM_DISC_STEP = 0.01
 
@@ -99,7 +103,9 @@ def _index(x: npt.ArrayLike, name: str = "model_index") -> npt.NDArray[np.int64]
     return np.ascontiguousarray(arr, dtype=np.int64)
 
 
-def _poses(R_est: npt.ArrayLike, t_est: npt.ArrayLike, R_gt: npt.ArrayLike, t_gt: npt.ArrayLike):
+def _poses(
+    R_est: npt.ArrayLike, t_est: npt.ArrayLike, R_gt: npt.ArrayLike, t_gt: npt.ArrayLike
+) -> tuple[F64, F64, F64, F64]:
     return _f64(R_est, "R_est"), _f64(t_est, "t_est"), _f64(R_gt, "R_gt"), _f64(t_gt, "t_gt")
 
 
@@ -238,13 +244,14 @@ def recall(errors: npt.ArrayLike, thresholds: float) -> float: ...
 @overload
 def recall(errors: npt.ArrayLike, thresholds: Sequence[float] | npt.NDArray[Any]) -> F64: ...
 def recall(errors: npt.ArrayLike, thresholds: Any) -> float | F64:
-    """Fraction in ``[0, 1]`` of ``errors (N,)`` strictly below each threshold.
+    """Percentage in ``[0, 100]`` of ``errors (N,)`` strictly below each threshold (the scale of
+    every recall and AUC of the package).
 
     ``errors`` may hold ``+inf`` (missed targets), never NaN or negative values. A scalar
     ``thresholds`` gives a float, a sequence ``(T,)`` an array ``(T,)``."""
     scalar = np.ndim(thresholds) == 0
     th = _f64(np.atleast_1d(np.asarray(thresholds)) if scalar else thresholds, "thresholds")
-    out = _geom.recall(_f64(errors, "errors"), th)
+    out = 100.0 * _geom.recall(_f64(errors, "errors"), th)
     return float(out[0]) if scalar else out
 
 
@@ -351,6 +358,7 @@ class ModelSet:
 __all__ = [
     "DEFAULT_MAX_SYM_DISC_STEP",
     "EVAL_ROTATION_TOL",
+    "MAX_ROTATION_TOL",
     "MEAN_RECALL_THRESHOLDS_MM",
     "ROTATION_TOL",
     "VOCAP_MAX_MM",

@@ -19,7 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from sempose.data.bop.files import floats, int_keys, load_json, number, read_image, scene_name
-from sempose.data.bop.models_info import read_models_info
+from sempose.data.bop.models_info import check_depth_scale, read_models_info
 from sempose.errors import DatasetError
 
 __all__ = ["BopDataset", "BopSplit", "GtRecord"]
@@ -126,14 +126,6 @@ def scene_folders(split_dir: Path) -> list[int]:
     return out
 
 
-def _depth_scale(value: Any, path: Path, im: int | None) -> float:
-    """``depth_scale`` of a camera entry (of image ``im``): a finite number > 0."""
-    if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value) or value <= 0:
-        where = "" if im is None else f" image {im}:"
-        raise DatasetError(f"{path}:{where} depth_scale must be a number > 0, got {str(value)[:40]!r}")
-    return float(value)
-
-
 class _SceneGt:
     """Compact per-scene GT: records of image ``im_ids[k]`` are rows ``offsets[k]:offsets[k+1]``."""
 
@@ -233,7 +225,7 @@ class BopSplit:
             for k, (im, c) in enumerate(zip(ims, entries, strict=True)):
                 entry = dict(c)
                 entry["K"] = Ks[k].reshape(3, 3)
-                entry["depth_scale"] = _depth_scale(c.get("depth_scale", 1.0), cam_path, im)
+                entry["depth_scale"] = check_depth_scale(c.get("depth_scale", 1.0), cam_path, f"image {im}")
                 if "cam_R_w2c" in c:
                     entry["cam_R_w2c"] = floats(c["cam_R_w2c"], 9, cam_path, f"image {im} cam_R_w2c").reshape(
                         3, 3
@@ -595,8 +587,9 @@ class BopDataset:
             except (ValueError, OverflowError):
                 raise DatasetError(f"{path}: {key} must be an integer > 0, got {str(v)[:40]!r}") from None
         out = dict(cam)
-        scale = cam.get("depth_scale", 1.0)
-        out.update(K=K, width=width, height=height, depth_scale=_depth_scale(scale, path, None))
+        out.update(
+            K=K, width=width, height=height, depth_scale=check_depth_scale(cam.get("depth_scale", 1.0), path)
+        )
         return out
 
     @property
