@@ -172,7 +172,7 @@ def test_negative_sizes_name_the_argument() -> None:
         g.anchor_points(10, 10, -8)
     with pytest.raises(InvalidInputError, match="num_threads: must be an integer in 0"):
         g.visibility_maps(np.zeros((8, 8, 3), np.uint8), np.zeros((0, 4)), num_threads=-1)
-    with pytest.raises(InvalidInputError, match="height: must be an integer in 1"):
+    with pytest.raises(InvalidInputError, match="height: must be an integer in 0"):
         g.assign_targets(-1, 10, np.zeros((0, 4)), np.zeros(0, np.int64), np.zeros((0, 3, 3)),
                          np.zeros((0, 3)), np.eye(3), strategy="center")  # fmt: skip
 
@@ -313,7 +313,7 @@ def test_non_ascii_digits_in_viz_labels_image_are_refused(tiny, tmp_path, capsys
     assert "--image: expected SCENE/IM (two integers of ASCII digits)" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("value", [["1"] * 9, "abc"])
+@pytest.mark.parametrize("value", [["1"] * 9, ["1.5", 0, 0, 0, 1, 0, 0, 0, 1]])
 def test_cam_k_must_be_numbers_not_strings(tiny, tmp_path, value) -> None:
     root = _copy_dataset(tiny, tmp_path / "d")
     _edit_json(root / "test" / "000000" / "scene_camera.json", lambda d: d["0"].update(cam_K=value))
@@ -565,9 +565,11 @@ def test_synth_width_error_quotes_the_width_given(tmp_path, capsys) -> None:
     assert "'100000'" in err and "300000" not in err
 
 
-def test_from_checkpoint_on_a_broken_file_raises_invalid_input_naming_it(tmp_path) -> None:
+def test_from_checkpoint_on_a_broken_file_raises_invalid_input_naming_it(run, tmp_path) -> None:
     from sempose.predict import SEMPose
 
-    (tmp_path / "broken.pt").write_bytes(b"PK\x03\x04 not a zip")
+    ck = torch.load(run / "latest.pt", weights_only=True)
+    ck["model_config"] = {**ck["model_config"], "neck": "not a mapping"}
+    torch.save(ck, tmp_path / "broken.pt")
     with pytest.raises(InvalidInputError, match="broken.pt"):
         SEMPose.from_checkpoint(tmp_path / "broken.pt", device="cpu")

@@ -64,6 +64,7 @@ def test_keyframe_list_to_targets(tiny, tmp_path, capsys):
                 str(out),
                 "--visib-gt-min",
                 "0.1",
+                "--overwrite",
             ]
         )
         == 0

@@ -86,6 +86,12 @@ fn mbd_resize_u8<'py>(
         &["H", "W", "C"],
     )?;
     let sh = a.shape().to_vec();
+    if height.0 == 0 || width.0 == 0 {
+        return Err(invalid(format!(
+            "height, width: must be positive, got ({}, {})",
+            height.0, width.0
+        )));
+    }
     let height = height.check("height", 1, MAX_SIDE)?;
     let width = width.check("width", 1, MAX_SIDE)?;
     check_elements("height, width", &[height, width, sh[2]], MAX_ELEMENTS)?;
@@ -104,6 +110,12 @@ fn mbd_resize_f32<'py>(
 ) -> PyResult<Bound<'py, PyArray2<f32>>> {
     let a = array::<f32>(map, "map", &[Dim::Any, Dim::Any], &["H", "W"])?;
     let sh = a.shape().to_vec();
+    if height.0 == 0 || width.0 == 0 {
+        return Err(invalid(format!(
+            "height, width: must be positive, got ({}, {})",
+            height.0, width.0
+        )));
+    }
     let height = height.check("height", 1, MAX_SIDE)?;
     let width = width.check("width", 1, MAX_SIDE)?;
     check_elements("height, width", &[height, width], MAX_ELEMENTS)?;
@@ -127,8 +139,8 @@ fn mbd_gaussian_blur<'py>(
         &[Dim::Any, Dim::Any, Dim::Any],
         &["H", "W", "C"],
     )?;
-    let ksize = ksize.check("ksize", 1, MAX_KSIZE)?;
-    if ksize % 2 == 0 || !sigma.is_finite() {
+    let ksize = ksize.check("ksize", 0, MAX_KSIZE)?;
+    if ksize == 0 || ksize % 2 == 0 || !sigma.is_finite() {
         return Err(invalid(format!(
             "ksize: must be odd and positive with a finite sigma, got ksize={ksize}, sigma={sigma}"
         )));
@@ -147,8 +159,8 @@ fn mbd_gaussian_kernel(
     ksize: Size,
     sigma: f64,
 ) -> PyResult<Bound<'_, PyArray1<f64>>> {
-    let ksize = ksize.check("ksize", 1, MAX_KSIZE)?;
-    if ksize % 2 == 0 || !sigma.is_finite() {
+    let ksize = ksize.check("ksize", 0, MAX_KSIZE)?;
+    if ksize == 0 || ksize % 2 == 0 || !sigma.is_finite() {
         return Err(invalid(format!(
             "ksize: must be odd and positive with a finite sigma, got ksize={ksize}, sigma={sigma}"
         )));
@@ -165,6 +177,12 @@ fn mbd_border_seeds(
     width: Size,
     step: Size,
 ) -> PyResult<Bound<'_, PyArray2<i64>>> {
+    if height.0 == 0 || width.0 == 0 || step.0 == 0 {
+        return Err(invalid(format!(
+            "height, width, step: must be positive, got ({}, {}, {})",
+            height.0, width.0, step.0
+        )));
+    }
     let height = height.check("height", 1, MAX_SIDE)?;
     let width = width.check("width", 1, MAX_SIDE)?;
     let step = step.check("step", 1, MAX_SIDE)?;

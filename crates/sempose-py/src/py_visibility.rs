@@ -288,8 +288,9 @@ fn image_input<'py>(
     K: &Bound<'py, PyAny>,
     visibility: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<ImageInput> {
-    let height = height.check("height", 1, MAX_SIDE)?;
-    let width = width.check("width", 1, MAX_SIDE)?;
+    // 0 passes on: the core names an empty image (`image_size`)
+    let height = height.check("height", 0, MAX_SIDE)?;
+    let width = width.check("width", 0, MAX_SIDE)?;
     // the targets hold a few values per anchor point: about H·W/64 points
     check_elements("height x width", &[height, width], MAX_ELEMENTS)?;
     let bs = boxes_arg(boxes, "boxes")?;

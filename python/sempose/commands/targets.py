@@ -54,9 +54,9 @@ def run(args: argparse.Namespace) -> int:
     if not 0.0 <= args.visib_gt_min <= 1.0:
         raise InvalidInputError(f"--visib-gt-min: must be in [0, 1], got {args.visib_gt_min}")
     split = BopDataset(args.dataset_root).split(args.split)
-    check_output_file(args.out, args.overwrite, [("--images", args.images), ("--split", split.path)])
     images = read_image_list(args.images)
     targets = targets_from_images(split, images, args.visib_gt_min, source=str(args.images))
+    check_output_file(args.out, args.overwrite, [("--images", args.images), ("--split", split.path)])
     atomic.write_text(args.out, json.dumps(targets, indent=0) + "\n", fsync=False)
     n_img = len({(t["scene_id"], t["im_id"]) for t in targets})
     n_inst = sum(t["inst_count"] for t in targets)
