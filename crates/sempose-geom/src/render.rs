@@ -22,11 +22,21 @@
 //!    pixel is shaded, with barycentrics of the 3D point on the pixel ray, so that
 //!    colour and normal interpolation are perspective-correct as well.
 //!
-//! Shading: `rgb = 255 · c · (ambient + (1 − ambient) · max(0, n · l))` with `c`
-//! the interpolated vertex colour in `[0, 1]`, `n` the interpolated vertex
-//! normal rotated to the camera frame (flipped on back faces when they are drawn)
-//! and `l` the unit direction from the surface **towards** the light, in camera
-//! coordinates.
+//! Shading: `rgb = 255 · L ⊙ (m ⊙ c · (ambient + (1 − ambient) · max(0, n · l))
+//! + s · max(0, n · h)^p)` with `c` the surface colour in `[0, 1]` (the
+//! interpolated vertex colour, or the mesh's texture sampled bilinearly at the
+//! perspective-correct interpolated UV), `n` the interpolated vertex normal rotated
+//! to the camera frame (flipped on back faces when they are drawn), `l` the unit
+//! direction from the surface **towards** the light and `h` the half vector of `l`
+//! and the direction towards the camera, all in camera coordinates; `L` is the
+//! light colour, and the instance's [`Material`] gives the tint `m`, the specular
+//! weight `s` (only where `n · l > 0`) and the exponent `p`. The defaults (white
+//! light, tint 1, `s = 0`) give plain Lambert shading.
+//!
+//! Texture lookup: `u` runs left to right and `v` bottom to top of the image (OpenGL
+//! and BOP convention); texel centres sit at `((i + 0.5) / W, 1 − (j + 0.5) / H)`;
+//! coordinates outside `[0, 1]` wrap (repeat), and samples are clamped to the edge
+//! texels inside the image.
 
 use crate::error::{check_finite, GeomError, Result};
 use rayon::prelude::*;
@@ -46,13 +56,73 @@ pub const MAX_CANVAS_PIXELS: usize = 1 << 26;
 pub const ROTATION_TOL: f64 = 1e-6;
 
 /// One triangle mesh: vertices in mm, faces as vertex indices, per-vertex
-/// colours in `[0, 1]` and per-vertex normals (normalised on use).
+/// colours in `[0, 1]`, per-vertex normals (normalised on use) and optionally
+/// per-vertex texture coordinates with an RGB texture that replaces the colours.
 #[derive(Debug, Clone)]
 pub struct Mesh {
     vertices: Vec<[f64; 3]>,
     faces: Vec<[u32; 3]>,
     colors: Vec<[f32; 3]>,
     normals: Vec<[f64; 3]>,
+    uvs: Vec<[f64; 2]>,
+    texture: Option<Texture>,
+}
+
+/// A row-major RGB8 image (row 0 at the top) sampled by texture coordinates.
+#[derive(Debug, Clone)]
+pub struct Texture {
+    width: usize,
+    height: usize,
+    data: Vec<u8>,
+}
+
+impl Texture {
+    /// From `data (H·W·3)` RGB bytes, row-major with row 0 at the top of the image.
+    pub fn new(data: &[u8], width: usize, height: usize, name: &str) -> Result<Texture> {
+        if width == 0 || height == 0 || data.len() != width * height * 3 {
+            return Err(GeomError::shape(
+                name,
+                "(H, W, 3) with H, W >= 1",
+                &[height, width, data.len() / (width * height).max(1)],
+            ));
+        }
+        if width > MAX_IMAGE_SIDE || height > MAX_IMAGE_SIDE {
+            return Err(GeomError::invalid(
+                name,
+                format!("sides must be <= {MAX_IMAGE_SIDE}, got {width}x{height}"),
+            ));
+        }
+        Ok(Texture {
+            width,
+            height,
+            data: data.to_vec(),
+        })
+    }
+
+    /// Bilinear RGB in `[0, 1]` at texture coordinates `(u, v)` (see the module docs).
+    #[inline]
+    fn sample(&self, u: f64, v: f64) -> [f64; 3] {
+        let wrap = |a: f64| if (0.0..=1.0).contains(&a) { a } else { a - a.floor() };
+        let (u, v) = (wrap(u), wrap(v));
+        let x = u * self.width as f64 - 0.5;
+        let y = (1.0 - v) * self.height as f64 - 0.5;
+        let (x0, y0) = (x.floor(), y.floor());
+        let (fx, fy) = (x - x0, y - y0);
+        let clamp_x = |i: f64| (i.max(0.0) as usize).min(self.width - 1);
+        let clamp_y = |j: f64| (j.max(0.0) as usize).min(self.height - 1);
+        let (xa, xb) = (clamp_x(x0), clamp_x(x0 + 1.0));
+        let (ya, yb) = (clamp_y(y0), clamp_y(y0 + 1.0));
+        let px = |xi: usize, yi: usize| 3 * (yi * self.width + xi);
+        let (p00, p10, p01, p11) = (px(xa, ya), px(xb, ya), px(xa, yb), px(xb, yb));
+        let d = &self.data;
+        let mut out = [0.0; 3];
+        for (ch, o) in out.iter_mut().enumerate() {
+            let top = d[p00 + ch] as f64 * (1.0 - fx) + d[p10 + ch] as f64 * fx;
+            let bot = d[p01 + ch] as f64 * (1.0 - fx) + d[p11 + ch] as f64 * fx;
+            *o = (top * (1.0 - fy) + bot * fy) * (1.0 / 255.0);
+        }
+        out
+    }
 }
 
 fn triples(data: &[f64]) -> Vec<[f64; 3]> {
@@ -143,7 +213,32 @@ impl Mesh {
                 .map(|c| [c[0] as f32, c[1] as f32, c[2] as f32])
                 .collect(),
             normals: triples(normals),
+            uvs: Vec::new(),
+            texture: None,
         })
+    }
+
+    /// Adds per-vertex texture coordinates `uvs (V·2)` and the texture they index;
+    /// the texture then replaces the vertex colours in shading.
+    pub fn with_texture(mut self, uvs: &[f64], texture: Texture, name: &str) -> Result<Mesh> {
+        let uname = format!("{name}.uvs");
+        let nv = self.vertices.len();
+        if uvs.len() != 2 * nv {
+            return Err(GeomError::shape(
+                &uname,
+                format!("({nv}, 2) like vertices"),
+                &[uvs.len() / 2, 2],
+            ));
+        }
+        check_finite(&uname, uvs)?;
+        self.uvs = uvs.chunks_exact(2).map(|c| [c[0], c[1]]).collect();
+        self.texture = Some(texture);
+        Ok(self)
+    }
+
+    /// Whether the mesh is drawn with a texture.
+    pub fn is_textured(&self) -> bool {
+        self.texture.is_some()
     }
 
     pub fn num_vertices(&self) -> usize {
@@ -320,6 +415,8 @@ pub struct RenderOptions {
     pub cull_backfaces: bool,
     /// Near plane (mm, > 0): geometry with `z < near` is clipped away.
     pub near: f64,
+    /// Light colour, a factor per RGB channel (`>= 0`).
+    pub light_color: [f64; 3],
 }
 
 impl Default for RenderOptions {
@@ -329,7 +426,49 @@ impl Default for RenderOptions {
             ambient: 0.3,
             cull_backfaces: true,
             near: 1.0,
+            light_color: [1.0; 3],
         }
+    }
+}
+
+/// Per-instance surface response: colour `tint` (factor per RGB channel, `>= 0`),
+/// specular weight `specular` (`>= 0`) and Blinn–Phong exponent `shininess` (`>= 1`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Material {
+    pub tint: [f64; 3],
+    pub specular: f64,
+    pub shininess: f64,
+}
+
+impl Default for Material {
+    fn default() -> Self {
+        Material {
+            tint: [1.0; 3],
+            specular: 0.0,
+            shininess: 32.0,
+        }
+    }
+}
+
+impl Material {
+    fn check(&self, index: usize) -> Result<()> {
+        check_finite("materials", &self.tint)?;
+        let ok = self.tint.iter().all(|&c| c >= 0.0)
+            && self.specular >= 0.0
+            && self.specular.is_finite()
+            && self.shininess >= 1.0
+            && self.shininess.is_finite();
+        if !ok {
+            return Err(GeomError::degenerate(
+                "materials",
+                index,
+                format!(
+                    "need tint >= 0, specular >= 0 and shininess >= 1, got {:?}",
+                    self
+                ),
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -344,6 +483,13 @@ impl RenderOptions {
             return Err(GeomError::invalid(
                 "ambient",
                 format!("must be in [0, 1], got {}", self.ambient),
+            ));
+        }
+        check_finite("light_color", &self.light_color)?;
+        if self.light_color.iter().any(|&c| c < 0.0) {
+            return Err(GeomError::invalid(
+                "light_color",
+                format!("must be >= 0, got {:?}", self.light_color),
             ));
         }
         if !(self.near > 0.0) || !self.near.is_finite() {
@@ -732,7 +878,30 @@ impl MeshSet {
         instances: &[Instance],
         opts: &RenderOptions,
     ) -> Result<Frame> {
+        self.render_with(cam, instances, opts, &[])
+    }
+
+    /// [`MeshSet::render`] with one [`Material`] per instance (`materials` empty:
+    /// the default material for all).
+    pub fn render_with(
+        &self,
+        cam: &Camera,
+        instances: &[Instance],
+        opts: &RenderOptions,
+        materials: &[Material],
+    ) -> Result<Frame> {
         let opts = opts.checked()?;
+        if !materials.is_empty() && materials.len() != instances.len() {
+            return Err(GeomError::shape(
+                "materials",
+                format!("({}, 5) like the instances", instances.len()),
+                &[materials.len(), 5],
+            ));
+        }
+        for (i, m) in materials.iter().enumerate() {
+            m.check(i)?;
+        }
+        let default_material = Material::default();
         let posed = self.posed(cam, instances, opts.near)?;
         let per_inst: Vec<Vec<Tri>> = posed
             .par_iter()
@@ -807,6 +976,7 @@ impl MeshSet {
                 let inv_fx = 1.0 / cam.fx;
                 let mut cached = u32::MAX;
                 let mut st = ShadeTri::default();
+                let mut mat = &default_material;
                 for px in 0..w {
                     let k = py * w + px;
                     let ti = winner[k];
@@ -822,10 +992,11 @@ impl MeshSet {
                             &normals_cam[tri.inst as usize],
                             p.mesh.faces[tri.face as usize],
                         );
+                        mat = materials.get(tri.inst as usize).unwrap_or(&default_material);
                         cached = ti;
                     }
                     let ray = [ray_x0 + px as f64 * inv_fx, ray_y, 1.0];
-                    let (c, z) = st.shade(ray, 1.0 / izbuf[k] as f64, &opts);
+                    let (c, z) = st.shade(ray, 1.0 / izbuf[k] as f64, &opts, mat);
                     drow[px] = z as f32;
                     crow[3 * px..3 * px + 3].copy_from_slice(&c);
                 }
@@ -949,7 +1120,7 @@ fn silhouette_one(
 
 /// Per-triangle shading data (camera frame), cached across the pixels of a triangle.
 #[derive(Default, Clone, Copy)]
-struct ShadeTri {
+struct ShadeTri<'a> {
     a: [f64; 3],
     e0: [f64; 3],
     e1: [f64; 3],
@@ -964,10 +1135,12 @@ struct ShadeTri {
     side: f64,
     n: [[f64; 3]; 3],
     c: [[f64; 3]; 3],
+    uv: [[f64; 2]; 3],
+    texture: Option<&'a Texture>,
 }
 
-impl ShadeTri {
-    fn new(p: &Posed, normals: &[[f64; 3]], f: [u32; 3]) -> ShadeTri {
+impl<'a> ShadeTri<'a> {
+    fn new(p: &Posed<'a>, normals: &[[f64; 3]], f: [u32; 3]) -> ShadeTri<'a> {
         let [ia, ib, ic] = [f[0] as usize, f[1] as usize, f[2] as usize];
         let a = p.cam[ia];
         let (e0, e1) = (sub(p.cam[ib], a), sub(p.cam[ic], a));
@@ -998,6 +1171,12 @@ impl ShadeTri {
             side: if geo_a > 0.0 { -1.0 } else { 1.0 },
             n: [normals[ia], normals[ib], normals[ic]],
             c: [col(ia), col(ib), col(ic)],
+            uv: if p.mesh.texture.is_some() {
+                [p.mesh.uvs[ia], p.mesh.uvs[ib], p.mesh.uvs[ic]]
+            } else {
+                [[0.0; 2]; 3]
+            },
+            texture: p.mesh.texture.as_ref(),
         }
     }
 
@@ -1005,7 +1184,13 @@ impl ShadeTri {
     /// the exact ray–plane intersection; the z-buffer value `zbuf` (interpolated from
     /// snapped vertices) only decides visibility and is the fallback for edge-on faces.
     #[inline]
-    fn shade(&self, ray: [f64; 3], zbuf: f64, opts: &RenderOptions) -> ([u8; 3], f64) {
+    fn shade(
+        &self,
+        ray: [f64; 3],
+        zbuf: f64,
+        opts: &RenderOptions,
+        mat: &Material,
+    ) -> ([u8; 3], f64) {
         let z_plane = self.geo_a / dot(self.geo, ray);
         let z = if z_plane.is_finite() && z_plane > 0.0 && (z_plane - zbuf).abs() <= 0.01 * zbuf {
             z_plane
@@ -1042,10 +1227,41 @@ impl ShadeTri {
         };
         let lambert = dot(n, opts.light_dir).max(0.0);
         let k = (opts.ambient + (1.0 - opts.ambient) * lambert) * 255.0;
+        let spec = if mat.specular > 0.0 && lambert > 0.0 {
+            // Blinn–Phong: half vector of the light and the view direction (−ray).
+            let view = scale(ray, -1.0 / norm(ray));
+            let hv = [
+                opts.light_dir[0] + view[0],
+                opts.light_dir[1] + view[1],
+                opts.light_dir[2] + view[2],
+            ];
+            let hn = norm(hv);
+            if hn > 1e-12 {
+                mat.specular * (dot(n, hv) / hn).max(0.0).powf(mat.shininess) * 255.0
+            } else {
+                0.0
+            }
+        } else {
+            0.0
+        };
+        let col = match self.texture {
+            Some(tex) => {
+                let u = l0 * self.uv[0][0] + l1 * self.uv[1][0] + l2 * self.uv[2][0];
+                let v = l0 * self.uv[0][1] + l1 * self.uv[1][1] + l2 * self.uv[2][1];
+                tex.sample(u, v)
+            }
+            None => {
+                let mut c = [0.0; 3];
+                for (ch, cc) in c.iter_mut().enumerate() {
+                    *cc = l0 * self.c[0][ch] + l1 * self.c[1][ch] + l2 * self.c[2][ch];
+                }
+                c
+            }
+        };
         let mut out = [0u8; 3];
         for (ch, o) in out.iter_mut().enumerate() {
-            let col = l0 * self.c[0][ch] + l1 * self.c[1][ch] + l2 * self.c[2][ch];
-            *o = (col * k + 0.5).clamp(0.0, 255.0) as u8;
+            let lc = opts.light_color[ch];
+            *o = ((col[ch] * mat.tint[ch] * k + spec) * lc + 0.5).clamp(0.0, 255.0) as u8;
         }
         (out, z)
     }

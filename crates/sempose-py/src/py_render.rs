@@ -4,7 +4,9 @@
 use crate::convert::{array, f64_array, slice, to_py, Dim};
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
-use sempose_geom::render::{Camera, Instance, Mesh, MeshSet as CoreMeshSet, RenderOptions};
+use sempose_geom::render::{
+    Camera, Instance, Material, Mesh, MeshSet as CoreMeshSet, RenderOptions, Texture,
+};
 
 type RenderOut<'py> = (
     Bound<'py, PyArray2<f32>>,
@@ -16,13 +18,22 @@ type SilhouetteOut<'py> = (Bound<'py, PyArray3<u8>>, Bound<'py, PyArray2<i64>>);
 
 /// Resident triangle meshes for the CPU z-buffer renderer.
 ///
-/// `MeshSet(vertices, faces, colors, normals)`: four equal-length lists, one entry per
-/// mesh: `vertices (V, 3) float64` mm, `faces (F, 3) int64` vertex indices,
-/// `colors (V, 3) float64` in [0, 1], `normals (V, 3) float64` (normalised on use).
+/// `MeshSet(vertices, faces, colors, normals, uvs=None, textures=None)`: equal-length
+/// lists, one entry per mesh: `vertices (V, 3) float64` mm, `faces (F, 3) int64` vertex
+/// indices, `colors (V, 3) float64` in [0, 1], `normals (V, 3) float64` (normalised on
+/// use); optionally `uvs[i] (V, 2) float64` texture coordinates and `textures[i]
+/// (H, W, 3) uint8` RGB (row 0 at the top), both given or both `None` per mesh: a
+/// textured mesh is coloured by its texture instead of `colors`.
 /// Instances refer to meshes by their list index.
 #[pyclass(module = "sempose._geom", frozen)]
 pub struct MeshSet {
     inner: CoreMeshSet,
+}
+
+fn vec3(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<[f64; 3]> {
+    let a = f64_array(obj, name, &[Dim::Is(3)], &[])?;
+    let s = slice(&a, name)?;
+    Ok([s[0], s[1], s[2]])
 }
 
 fn options(
@@ -30,6 +41,7 @@ fn options(
     ambient: f64,
     cull_backfaces: bool,
     near: f64,
+    light_color: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<RenderOptions> {
     let mut o = RenderOptions {
         ambient,
@@ -38,11 +50,43 @@ fn options(
         ..Default::default()
     };
     if let Some(l) = light_dir {
-        let a = f64_array(l, "light_dir", &[Dim::Is(3)], &[])?;
-        let s = slice(&a, "light_dir")?;
-        o.light_dir = [s[0], s[1], s[2]];
+        o.light_dir = vec3(l, "light_dir")?;
+    }
+    if let Some(c) = light_color {
+        o.light_color = vec3(c, "light_color")?;
     }
     Ok(o)
+}
+
+/// `materials (N, 5) float64` rows `(tint_r, tint_g, tint_b, specular, shininess)`.
+fn materials(obj: Option<&Bound<'_, PyAny>>, n: usize) -> PyResult<Vec<Material>> {
+    let Some(obj) = obj else {
+        return Ok(Vec::new());
+    };
+    let a = f64_array(obj, "materials", &[Dim::Is(n), Dim::Is(5)], &[])?;
+    Ok(slice(&a, "materials")?
+        .chunks_exact(5)
+        .map(|m| Material {
+            tint: [m[0], m[1], m[2]],
+            specular: m[3],
+            shininess: m[4],
+        })
+        .collect())
+}
+
+fn optional_list<'py>(
+    list: Option<Vec<Option<Bound<'py, PyAny>>>>,
+    name: &str,
+    n: usize,
+) -> PyResult<Vec<Option<Bound<'py, PyAny>>>> {
+    match list {
+        None => Ok(vec![None; n]),
+        Some(l) if l.len() == n => Ok(l),
+        Some(l) => Err(crate::convert::invalid(format!(
+            "{name}: expected a list of {n} entries like vertices, got {}",
+            l.len()
+        ))),
+    }
 }
 
 fn non_negative(name: &str, v: i64) -> PyResult<usize> {
@@ -80,13 +124,18 @@ fn camera_and_instances(
 #[pymethods]
 impl MeshSet {
     #[new]
-    fn new(
-        vertices: Vec<Bound<'_, PyAny>>,
-        faces: Vec<Bound<'_, PyAny>>,
-        colors: Vec<Bound<'_, PyAny>>,
-        normals: Vec<Bound<'_, PyAny>>,
+    #[pyo3(signature = (vertices, faces, colors, normals, uvs=None, textures=None))]
+    fn new<'py>(
+        vertices: Vec<Bound<'py, PyAny>>,
+        faces: Vec<Bound<'py, PyAny>>,
+        colors: Vec<Bound<'py, PyAny>>,
+        normals: Vec<Bound<'py, PyAny>>,
+        uvs: Option<Vec<Option<Bound<'py, PyAny>>>>,
+        textures: Option<Vec<Option<Bound<'py, PyAny>>>>,
     ) -> PyResult<Self> {
         let n = vertices.len();
+        let uvs = optional_list(uvs, "uvs", n)?;
+        let textures = optional_list(textures, "textures", n)?;
         for (name, len) in [
             ("faces", faces.len()),
             ("colors", colors.len()),
@@ -109,16 +158,34 @@ impl MeshSet {
             let f = array::<i64>(&faces[i], &fname, &[Dim::Any, Dim::Is(3)], &["F"])?;
             let c = f64_array(&colors[i], &cn, &[Dim::Any, Dim::Is(3)], &["V"])?;
             let nr = f64_array(&normals[i], &nn, &[Dim::Any, Dim::Is(3)], &["V"])?;
-            meshes.push(
-                Mesh::new(
-                    slice(&v, &vn)?,
-                    slice(&f, &fname)?,
-                    slice(&c, &cn)?,
-                    slice(&nr, &nn)?,
-                    &tag,
-                )
-                .map_err(to_py)?,
-            );
+            let mut mesh = Mesh::new(
+                slice(&v, &vn)?,
+                slice(&f, &fname)?,
+                slice(&c, &cn)?,
+                slice(&nr, &nn)?,
+                &tag,
+            )
+            .map_err(to_py)?;
+            match (&uvs[i], &textures[i]) {
+                (None, None) => {}
+                (Some(uv), Some(tex)) => {
+                    let un = format!("uvs[{i}]");
+                    let tn = format!("textures[{i}]");
+                    let uv = f64_array(uv, &un, &[Dim::Any, Dim::Is(2)], &["V"])?;
+                    let tex = array::<u8>(tex, &tn, &[Dim::Any, Dim::Any, Dim::Is(3)], &["H", "W"])?;
+                    let (th, tw) = (tex.shape()[0], tex.shape()[1]);
+                    let texture = Texture::new(slice(&tex, &tn)?, tw, th, &tn).map_err(to_py)?;
+                    mesh = mesh
+                        .with_texture(slice(&uv, &un)?, texture, &tag)
+                        .map_err(to_py)?;
+                }
+                _ => {
+                    return Err(crate::convert::invalid(format!(
+                        "{tag}: uvs and textures must both be given or both be None"
+                    )))
+                }
+            }
+            meshes.push(mesh);
         }
         let inner = CoreMeshSet::new(meshes).map_err(to_py)?;
         Ok(MeshSet { inner })
@@ -146,8 +213,9 @@ impl MeshSet {
 
     /// Renders instances `(mesh_ids (N,) int64, R (N,3,3), t (N,3) mm)` seen by `K (3,3)`
     /// into `(depth (H,W) float32 mm with 0 = background, instance (H,W) int32 with
-    /// -1 = background, rgb (H,W,3) uint8)`.
-    #[pyo3(signature = (K, width, height, mesh_ids, R, t, light_dir=None, ambient=0.3, cull_backfaces=true, near=1.0))]
+    /// -1 = background, rgb (H,W,3) uint8)`. `light_color (3,)`: factor per channel;
+    /// `materials (N,5)`: per instance `(tint_r, tint_g, tint_b, specular, shininess)`.
+    #[pyo3(signature = (K, width, height, mesh_ids, R, t, light_dir=None, ambient=0.3, cull_backfaces=true, near=1.0, light_color=None, materials=None))]
     #[allow(clippy::too_many_arguments)]
     fn render<'py>(
         &self,
@@ -162,12 +230,15 @@ impl MeshSet {
         ambient: f64,
         cull_backfaces: bool,
         near: f64,
+        light_color: Option<&Bound<'py, PyAny>>,
+        materials: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<RenderOut<'py>> {
         let (cam, inst) = camera_and_instances(&self.inner, K, width, height, mesh_ids, R, t)?;
-        let opts = options(light_dir, ambient, cull_backfaces, near)?;
+        let opts = options(light_dir, ambient, cull_backfaces, near, light_color)?;
+        let mats = self::materials(materials, inst.len())?;
         let inner = &self.inner;
         let frame = py
-            .detach(|| inner.render(&cam, &inst, &opts))
+            .detach(|| inner.render_with(&cam, &inst, &opts, &mats))
             .map_err(to_py)?;
         let (h, w) = (frame.height, frame.width);
         Ok((
@@ -199,7 +270,7 @@ impl MeshSet {
     ) -> PyResult<SilhouetteOut<'py>> {
         let (cam, inst) = camera_and_instances(&self.inner, K, width, height, mesh_ids, R, t)?;
         let pad = non_negative("pad", pad)?;
-        let opts = options(None, 0.3, cull_backfaces, near)?;
+        let opts = options(None, 0.3, cull_backfaces, near, None)?;
         let inner = &self.inner;
         let sil = py
             .detach(|| inner.silhouettes(&cam, &inst, pad, &opts))
