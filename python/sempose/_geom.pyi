@@ -126,6 +126,8 @@ class MeshSet:
         faces: list[_Ids],
         colors: list[_F64],
         normals: list[_F64],
+        uvs: list[_F64 | None] | None = None,
+        textures: list[npt.NDArray[np.uint8] | None] | None = None,
     ) -> MeshSet: ...
     def __len__(self) -> int: ...
     @property
@@ -144,6 +146,8 @@ class MeshSet:
         ambient: float = 0.3,
         cull_backfaces: bool = True,
         near: float = 1.0,
+        light_color: _F64 | None = None,
+        materials: _F64 | None = None,
     ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.int32], npt.NDArray[np.uint8]]: ...
     def silhouettes(
         self,

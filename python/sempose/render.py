@@ -1,17 +1,26 @@
 """CPU z-buffer renderer (Rust core, :class:`sempose._geom.MeshSet`): depth, instance ids and a
 Lambert-shaded colour image of posed meshes, and amodal silhouettes of single instances.
 
-Conventions (DESIGN §2): millimetres; ``x_cam = R @ x_model + t``; OpenCV camera (x right, y
-down, z forward); pixel ``(u, v)`` covers ``[u, u+1) × [v, v+1)`` and is sampled at its centre.
+Conventions (``docs/design.md``, Conventions): millimetres; ``x_cam = R @ x_model + t``; OpenCV
+camera (x right, y down, z forward); pixel ``(u, v)`` covers ``[u, u+1) × [v, v+1)`` and is
+sampled at its centre.
 
 - Depth is the camera-frame ``z`` (mm, not the ray length) of the nearest surface, ``0`` where
   nothing is drawn; it is exact for planar faces (perspective-correct ``1/z`` interpolation).
 - Back faces (the side opposite to the winding's normal: counter-clockwise seen from outside, as
   trimesh writes meshes) are culled unless ``cull_backfaces=False``; drawn back faces are lit with
   the flipped normal. Geometry closer than ``near`` mm is clipped away.
-- Colour: ``255 · c · (ambient + (1 − ambient) · max(0, n · l))`` with ``c`` the interpolated
-  vertex colour in [0, 1], ``n`` the interpolated vertex normal and ``l`` the unit direction
-  *towards* the light in camera coordinates (default ``(0, 0, −1)``: light at the camera).
+- Colour: ``255 · L ⊙ (m ⊙ c · (ambient + (1 − ambient) · max(0, n · l)) + s · max(0, n · h)^p)``
+  with ``c`` the surface colour in [0, 1] (the interpolated vertex colour, or for a textured mesh
+  its texture sampled bilinearly at the perspective-correct interpolated UV), ``n`` the
+  interpolated vertex normal, ``l`` the unit direction *towards* the light in camera coordinates
+  (default ``(0, 0, −1)``: light at the camera) and ``h`` the half vector of ``l`` and the
+  direction to the camera; ``L`` is ``light_color`` and each instance's material row
+  ``(m_r, m_g, m_b, s, p)`` gives the tint ``m``, the specular weight ``s`` (where ``n · l > 0``)
+  and the exponent ``p`` (default ``(1, 1, 1, 0, 32)``: plain Lambert).
+- Textures: ``(H, W, 3)`` uint8 RGB with row 0 at the top; ``u`` runs left to right and ``v``
+  bottom to top (OpenGL, BOP and trimesh convention); texel centres at ``((i + 0.5) / W,
+  1 − (j + 0.5) / H)``; coordinates outside [0, 1] repeat; samples clamp to the edge texels.
 
 Meshes stay resident in Rust: build a :class:`Renderer` once and call :meth:`Renderer.render`
 per frame. The Rust work releases the GIL and runs on rayon threads (``RAYON_NUM_THREADS``).
@@ -97,15 +106,23 @@ class Renderer:
         faces: Sequence[npt.ArrayLike],
         colors: Sequence[npt.ArrayLike],
         normals: Sequence[npt.ArrayLike],
+        uvs: Sequence[npt.ArrayLike | None] | None = None,
+        textures: Sequence[npt.ArrayLike | None] | None = None,
     ) -> Renderer:
         """From per-mesh arrays: ``vertices (V,3)`` mm, ``faces (F,3)`` int, ``colors (V,3)``
-        in [0, 1], ``normals (V,3)``."""
+        in [0, 1], ``normals (V,3)``; optionally per mesh ``uvs (V,2)`` and ``textures (H,W,3)``
+        uint8 RGB (both or neither per mesh; a textured mesh ignores its ``colors``)."""
+        n = len(vertices)
+        uv_list = [None] * n if uvs is None else list(uvs)
+        tex_list = [None] * n if textures is None else list(textures)
         self = cls.__new__(cls)
         self._set = _geom.MeshSet(
             [_f64(v) for v in vertices],
             [np.ascontiguousarray(f, dtype=np.int64) for f in faces],
             [_f64(c) for c in colors],
             [_f64(n) for n in normals],
+            [None if u is None else _f64(u) for u in uv_list],
+            [None if x is None else np.ascontiguousarray(x, dtype=np.uint8) for x in tex_list],
         )
         return self
 
@@ -129,9 +146,12 @@ class Renderer:
         ambient: float = 0.3,
         cull_backfaces: bool = True,
         near: float = 1.0,
+        light_color: npt.ArrayLike | None = None,
+        materials: npt.ArrayLike | None = None,
     ) -> RenderOutput:
         """Renders instances ``mesh_ids (N,)``, ``R (N,3,3)``, ``t (N,3)`` mm seen by ``K (3,3)``
-        on a ``width × height`` image; nearer surfaces win (ties: the earlier instance)."""
+        on a ``width × height`` image; nearer surfaces win (ties: the earlier instance).
+        ``light_color (3,)`` and ``materials (N, 5)`` as in the module docstring."""
         ids, Rm, tm = _poses(mesh_ids, R, t)
         ld = None if light_dir is None else _f64(light_dir)
         depth, inst, rgb = self._set.render(
@@ -145,6 +165,8 @@ class Renderer:
             float(ambient),
             bool(cull_backfaces),
             float(near),
+            None if light_color is None else _f64(light_color),
+            None if materials is None else _f64(materials),
         )
         return RenderOutput(depth=depth, instance=inst, rgb=rgb)
 

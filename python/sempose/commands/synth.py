@@ -6,9 +6,15 @@ Examples::
     sempose synth --out data/synth5 --object-ids 1,2,6-8 --rotations tabletop --rest-poses 1 \\
         --width 320 --height 240 --depth 400-900
     sempose synth --out data/synth --train-images 500 --overwrite     # replace that dataset
+    sempose synth --models my_parts/models --out data/parts --distractors 3 --rotations tabletop
 
 Writes camera.json, models/ (obj_*.ply, models_info.json), test_targets_bop19.json and the
-split folders (BOP layout) under --out. An existing, non-empty --out is refused unless
+split folders (BOP layout) under --out. With --models DIR (a BOP models/ folder: obj_NNNNNN.ply in
+mm and models_info.json; textures named by the PLY's "comment TextureFile" line; a sibling
+models_eval/ is used for the metrics) the user's objects replace the built-in set and are copied
+to --out/models as they are; --distractors N adds N unannotated built-in objects per image.
+
+An existing, non-empty --out is refused unless
 --overwrite is given, which deletes the old dataset first (no stale scene or model remains).
 """
 
@@ -48,12 +54,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--test-images", type=nonneg_int, default=50, help="images of the test split")
     parser.add_argument("--seed", type=nonneg_int, default=0, help="random seed; same seed, same dataset")
     parser.add_argument(
+        "--models", default=None, metavar="DIR",
+        help="your own objects: a BOP models/ folder (obj_NNNNNN.ply in mm + models_info.json; "
+        "textures via 'comment TextureFile', vertex colours, or neither) instead of the built-in set",
+    )  # fmt: skip
+    parser.add_argument(
+        "--distractors", type=nonneg_int, default=0, metavar="N",
+        help="with --models: N built-in objects per image as unannotated distractors (default 0)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--lighting", choices=("plain", "varied"), default=None,
+        help="plain: random directional + ambient light; varied: also light colour jitter, a "
+        "specular term and per-object material jitter (default: varied with --models, else plain)",
+    )  # fmt: skip
+    parser.add_argument(
         "--objects", type=positive_int, default=8, metavar="N",
         help="number of objects of the set: obj_ids 1..N, N in 1-8",
     )  # fmt: skip
     parser.add_argument(
         "--object-ids", type=object_ids, default=None, metavar="IDS",
-        help="exactly these obj_ids of the set, e.g. 1,2,6-8 (overrides --objects; default: 1..N)",
+        help="exactly these obj_ids of the set, e.g. 1,2,6-8 (overrides --objects; default: 1..N; "
+        "with --models: ids of its models_info.json, default all)",
     )  # fmt: skip
     parser.add_argument(
         "--rotations", choices=("uniform", "tabletop"), default="uniform",
@@ -154,6 +175,9 @@ def run(args: argparse.Namespace) -> int:
     lo, hi = args.objects_per_image
     if args.train_split == args.test_split:
         raise InvalidInputError(f"--train-split and --test-split: both are {args.train_split!r}")
+    if args.distractors and args.models is None:
+        raise InvalidInputError("--distractors: needs --models (the built-in set has no distractors)")
+    lighting = args.lighting or ("varied" if args.models is not None else "plain")
     scene = SceneConfig(
         min_objects=lo,
         max_objects=hi,
@@ -164,6 +188,8 @@ def run(args: argparse.Namespace) -> int:
         rest_poses=args.rest_poses,
         border_margin=args.border_margin,
         spread=args.spread,
+        distractors=args.distractors,
+        varied_lighting=lighting == "varied",
         **({"min_depth": args.depth[0], "max_depth": args.depth[1]} if args.depth else {}),
     )
     cfg = SynthConfig(
@@ -178,6 +204,7 @@ def run(args: argparse.Namespace) -> int:
         test_split=args.test_split,
         camera=cam,
         scene=scene,
+        models=args.models,
     )
     out = Path(args.out)
     if out.is_dir() and any(out.iterdir()):
@@ -189,6 +216,14 @@ def run(args: argparse.Namespace) -> int:
         cfg.check()  # bad settings fail before anything is deleted
         if args.backgrounds:
             list_backgrounds(args.backgrounds)
+        if args.models is not None:
+            from sempose.synth.models import load_models, resolve_models_dir
+
+            if resolve_models_dir(args.models).resolve().is_relative_to(out.resolve()):
+                raise InvalidInputError(
+                    f"--models {args.models}: lies inside --out {out}, which --overwrite clears"
+                )
+            load_models(args.models, args.object_ids)
         clear_dataset(out, (args.train_split, args.test_split))
     s = generate(out, cfg, progress=not args.no_progress)
     total = sum(s.images.values())

@@ -1,11 +1,16 @@
 """Writes a complete BOP dataset of synthetic images (``sempose synth``).
 
-Output under ``out`` (DESIGN §6)::
+Output under ``out`` (``docs/design.md``, BOP formats)::
 
     camera.json, models/{obj_*.ply, models_info.json}, test_targets_bop19.json
     <train_split>/{scene:06d}/ and <test_split>/{scene:06d}/ with
         rgb/ (png), depth/ (uint16 png, value · depth_scale = mm), mask/, mask_visib/,
         scene_camera.json, scene_gt.json, scene_gt_info.json
+
+With ``SynthConfig.models`` (a user's BOP ``models/`` folder, :mod:`sempose.synth.models`) its
+models replace the built-in set: they are copied to ``models/`` as they are (PLY, textures,
+``models_info.json`` entries; ``models_eval/`` too where present), and built-in objects may join
+the images as unannotated distractors (``SceneConfig.distractors``).
 
 The default train split is named ``train_pbr``, the name the training configs expect for
 synthetic training images (these renders are not physically based; ``--train-split`` renames it).
@@ -34,6 +39,7 @@ from sempose.synth.objects import NUM_OBJECTS, ObjectSpec, make_objects, models_
 from sempose.synth.scenes import (
     CameraSpec,
     SceneConfig,
+    StablePoses,
     compose_image,
     list_backgrounds,
     stable_poses,
@@ -48,7 +54,9 @@ TARGET_MIN_VISIB = 0.1
 @dataclass(frozen=True)
 class SynthConfig:
     """What to generate. Image counts per split; ``images_per_scene`` images per scene folder.
-    Objects: ids ``1..num_objects`` of the set, or exactly ``object_ids`` when given."""
+    Objects: ids ``1..num_objects`` of the built-in set, or exactly ``object_ids`` when given;
+    with ``models`` (a BOP ``models/`` folder) all of its ``models_info.json`` ids, or exactly
+    ``object_ids``."""
 
     train_images: int = 200
     test_images: int = 50
@@ -62,6 +70,7 @@ class SynthConfig:
     test_split: str = "test"
     camera: CameraSpec = field(default_factory=CameraSpec)
     scene: SceneConfig = field(default_factory=SceneConfig)
+    models: str | None = None
 
     def check(self) -> None:
         if self.train_images < 0 or self.test_images < 0 or self.train_images + self.test_images == 0:
@@ -75,7 +84,11 @@ class SynthConfig:
             raise InvalidInputError(f"workers: must be >= 1, got {self.workers}")
         if not 1 <= self.num_objects <= NUM_OBJECTS:
             raise InvalidInputError(f"objects: must be in 1..{NUM_OBJECTS}, got {self.num_objects}")
-        if self.object_ids is not None:
+        if self.models is not None:
+            ids = list(self.object_ids or [])
+            if len(set(ids)) != len(ids) or not all(int(i) >= 1 for i in ids):
+                raise InvalidInputError(f"object_ids: need distinct ids >= 1, got {self.object_ids}")
+        elif self.object_ids is not None:
             ids = list(self.object_ids)
             if not ids or len(set(ids)) != len(ids) or not all(1 <= int(i) <= NUM_OBJECTS for i in ids):
                 raise InvalidInputError(
@@ -124,6 +137,7 @@ def _init_worker(
     radii: list[float],
     single: bool,
     poses: list[Any] | None = None,
+    plain: list[bool] | None = None,
 ) -> None:
     if single:
         # One rayon thread per worker process: the processes are the parallelism.
@@ -140,6 +154,7 @@ def _init_worker(
         obj_ids=np.asarray(obj_ids),
         radii=np.asarray(radii),
         poses=poses,
+        plain=plain,
         backgrounds=list_backgrounds(cfg.scene.backgrounds) if cfg.scene.backgrounds else None,
     )
 
@@ -158,6 +173,7 @@ def _make_image(task: tuple[int, str, int, int, int]) -> tuple[list[dict[str, An
         _STATE["backgrounds"],
         poses=_STATE["poses"],
         hulls=_STATE["hulls"],
+        plain=_STATE["plain"],
     )
     _STATE["writer"].write_image(
         split,
@@ -190,8 +206,8 @@ def _results(
     tasks: Sequence[tuple[int, str, int, int, int]], init_args: tuple[Any, ...], workers: int
 ) -> Iterator[tuple[list[dict[str, Any]], list[dict[str, Any]]]]:
     if workers == 1 or len(tasks) < 2:
-        root, cfg, meshes, obj_ids, radii, _, poses = init_args
-        _init_worker(root, cfg, meshes, obj_ids, radii, False, poses)
+        root, cfg, meshes, obj_ids, radii, _, poses, plain = init_args
+        _init_worker(root, cfg, meshes, obj_ids, radii, False, poses, plain)
         yield from map(_make_image, tasks)
         return
     import multiprocessing as mp
@@ -200,6 +216,51 @@ def _results(
     ctx = mp.get_context("spawn")
     with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=init_args) as pool:
         yield from pool.map(_make_image, tasks, chunksize=4)
+
+
+def _rest_poses(mesh: Any) -> StablePoses:
+    """Stable poses of a mesh; of its convex hull when it is not watertight (the rest poses of
+    a rigid body on a plane depend on its hull and centre of mass only)."""
+    return stable_poses(mesh if mesh.is_watertight else mesh.convex_hull)
+
+
+def _scene_meshes(
+    cfg: SynthConfig, writer: Any, user: Any
+) -> tuple[list[tuple[Any, ...]], list[int], list[Any], list[bool]]:
+    """Writes ``models/`` and returns the renderer's mesh arrays, their obj_ids (0: distractor),
+    the trimesh meshes and whether each mesh is plain (no colours of its own). ``user``: the
+    :class:`~sempose.synth.models.UserModels` of ``cfg.models``, or ``None``."""
+    from sempose.render import mesh_arrays
+
+    meshes: list[tuple[Any, ...]] = []
+    obj_ids: list[int] = []
+    mesh_objs: list[Any] = []
+    plain: list[bool] = []
+    if user is not None:
+        from sempose.synth.models import copy_models
+
+        copy_models(user, writer.root)
+        for m in user.models:
+            meshes.append(m.arrays)
+            obj_ids.append(m.obj_id)
+            mesh_objs.append(m.mesh)
+            plain.append(m.appearance == "plain")
+        if cfg.scene.distractors > 0:
+            for o in make_objects(NUM_OBJECTS, cfg.target_faces):
+                meshes.append((*mesh_arrays(o.mesh), None, None))
+                obj_ids.append(0)
+                mesh_objs.append(o.mesh)
+                plain.append(False)
+        return meshes, obj_ids, mesh_objs, plain
+    ids = cfg.ids
+    objects: list[ObjectSpec] = [o for o in make_objects(max(ids), cfg.target_faces) if o.obj_id in ids]
+    writer.write_models({o.obj_id: o.mesh for o in objects}, {o.obj_id: models_info(o) for o in objects})
+    for o in objects:
+        meshes.append((*mesh_arrays(o.mesh), None, None))
+        obj_ids.append(o.obj_id)
+        mesh_objs.append(o.mesh)
+        plain.append(False)
+    return meshes, obj_ids, mesh_objs, plain
 
 
 def generate(
@@ -215,23 +276,21 @@ def generate(
     if cfg.scene.backgrounds:
         list_backgrounds(cfg.scene.backgrounds)  # fail early, in the main process
     t0 = time.perf_counter()
+    user = None
+    if cfg.models is not None:
+        from sempose.synth.models import load_models
+
+        user = load_models(cfg.models, cfg.object_ids)  # bad models fail before anything is written
     root = Path(out)
     writer = BopWriter(root)
-    ids = cfg.ids
-    objects: list[ObjectSpec] = [o for o in make_objects(max(ids), cfg.target_faces) if o.obj_id in ids]
-    writer.write_models({o.obj_id: o.mesh for o in objects}, {o.obj_id: models_info(o) for o in objects})
+    meshes, obj_ids, mesh_objs, plain = _scene_meshes(cfg, writer, user)
     cam = cfg.camera
     writer.write_camera(cam.K, cam.width, cam.height, depth_scale=DEPTH_SCALE)
-
-    from sempose.render import mesh_arrays
-
-    meshes = [mesh_arrays(o.mesh) for o in objects]
-    radii = [float(np.linalg.norm(np.asarray(o.mesh.vertices), axis=1).max()) for o in objects]
-    obj_ids = [o.obj_id for o in objects]
+    radii = [float(np.linalg.norm(np.asarray(m[0]), axis=1).max()) for m in meshes]
     poses = None
     if cfg.scene.rotations == "tabletop":
-        poses = [stable_poses(o.mesh).most_probable(cfg.scene.rest_poses) for o in objects]
-    init_args = (str(root), cfg, meshes, obj_ids, radii, True, poses)
+        poses = [_rest_poses(m).most_probable(cfg.scene.rest_poses) for m in mesh_objs]
+    init_args = (str(root), cfg, meshes, obj_ids, radii, True, poses, plain)
     tasks = _tasks(cfg)
 
     images: dict[str, int] = {cfg.train_split: 0, cfg.test_split: 0}

@@ -107,6 +107,16 @@ class SceneConfig:
     #: ``tabletop``: keep only this many of each object's most probable rest poses
     #: (probabilities renormalised); ``None`` keeps all.
     rest_poses: int | None = None
+    #: Unannotated distractors per image, drawn from the meshes whose obj_id is 0.
+    distractors: int = 0
+    #: Per-image light colour jitter, a specular term and per-object material jitter (tint;
+    #: strong for meshes without colours of their own, mild for textured or coloured ones).
+    varied_lighting: bool = False
+    #: ``varied_lighting``: light colour factors in ``1 ± light_color_jitter`` per channel, the
+    #: specular weight range, and the grey-level range of plain (uncoloured) meshes.
+    light_color_jitter: float = 0.15
+    specular: tuple[float, float] = (0.0, 0.4)
+    plain_grey: tuple[float, float] = (0.45, 1.3)
 
     def check(self) -> None:
         if not 1 <= self.min_objects <= self.max_objects:
@@ -135,6 +145,15 @@ class SceneConfig:
             )
         if self.rest_poses is not None and self.rest_poses < 1:
             raise InvalidInputError(f"rest_poses: must be >= 1 or None, got {self.rest_poses}")
+        if self.distractors < 0:
+            raise InvalidInputError(f"distractors: must be >= 0, got {self.distractors}")
+        if not (0 <= self.light_color_jitter < 1 and 0 <= self.specular[0] <= self.specular[1]):
+            raise InvalidInputError(
+                f"lighting: need light_color_jitter in [0, 1) and 0 <= specular min <= max, got "
+                f"{self.light_color_jitter}, {self.specular}"
+            )
+        if not 0 < self.plain_grey[0] <= self.plain_grey[1]:
+            raise InvalidInputError(f"plain_grey: need 0 < min <= max, got {self.plain_grey}")
         if self.noise_sigma < 0 or not 0 <= self.blur_prob <= 1:
             raise InvalidInputError(
                 f"noise: need noise_sigma >= 0 and blur_prob in [0, 1], got "
@@ -370,6 +389,18 @@ def whole_silhouettes(
     return masks, bbox - np.array([width, height, width, height], np.int64), px_all
 
 
+def draw_materials(rng: np.random.Generator, plain: npt.NDArray[np.bool_], cfg: SceneConfig) -> F64:
+    """``(N, 5)`` material rows ``(tint_r, tint_g, tint_b, specular, shininess)`` for ``N``
+    instances, ``plain[i]``: instance ``i`` has no colours of its own (a strong grey-level and
+    slight hue jitter stands in for its unknown material), else a mild brightness jitter."""
+    n = len(plain)
+    grey = np.where(plain, rng.uniform(*cfg.plain_grey, n), rng.uniform(0.85, 1.15, n))
+    hue = 1.0 + rng.uniform(-1.0, 1.0, (n, 3)) * np.where(plain, 0.06, 0.03)[:, None]
+    spec = rng.uniform(*cfg.specular, n)
+    shininess = rng.uniform(4.0, 64.0, n)
+    return np.ascontiguousarray(np.c_[grey[:, None] * hue, spec, shininess])
+
+
 def compose_image(
     renderer: Renderer,
     rng: np.random.Generator,
@@ -381,45 +412,77 @@ def compose_image(
     max_scene_tries: int = 10,
     poses: Sequence[StablePoses] | None = None,
     hulls: Any = None,
+    plain: Sequence[bool] | None = None,
 ) -> SceneImage:
     """Samples, renders and annotates one image. ``obj_ids[k]`` is the BOP id of renderer mesh
-    ``k``, ``radii[k]`` its bounding radius (mm), ``poses[k]`` its stable poses (tabletop
-    rotations only) and hull ``k`` of ``hulls`` (:class:`sempose._geom.HullSet`) its convex hull
-    (exact non-interpenetration; bounding spheres without it)."""
+    ``k`` (0: an unannotated distractor, ``cfg.distractors`` of them per image), ``radii[k]`` its
+    bounding radius (mm), ``poses[k]`` its stable poses (tabletop rotations only), hull ``k`` of
+    ``hulls`` (:class:`sempose._geom.HullSet`) its convex hull (exact non-interpenetration;
+    bounding spheres without it) and ``plain[k]`` whether it has no colours of its own (material
+    jitter with ``cfg.varied_lighting``)."""
     import cv2
 
     K, w, h = camera.K, camera.width, camera.height
-    n_avail = len(obj_ids)
+    ids_arr = np.asarray(obj_ids, np.int64)
+    annotated = np.flatnonzero(ids_arr != 0)
+    distractor_meshes = np.flatnonzero(ids_arr == 0)
+    plain_arr = np.zeros(len(ids_arr), bool) if plain is None else np.asarray(plain, bool)
+    n_avail = len(annotated)
     light = np.array([rng.uniform(-0.8, 0.8), rng.uniform(-0.8, 0.4), -1.0])
     ambient = float(rng.uniform(*cfg.ambient))
+    light_color = None
+    if cfg.varied_lighting:
+        j = cfg.light_color_jitter
+        light_color = rng.uniform(1.0 - j, 1.0 + j, 3)
     best: tuple[Any, ...] | None = None
+    best_n = -1
     for _ in range(max_scene_tries):
         n = int(rng.integers(cfg.min_objects, cfg.max_objects + 1))
         order = rng.permutation(n_avail)
         extra = rng.integers(0, n_avail, max(0, n - n_avail))
-        mesh_idx = np.concatenate([order[:n], extra]).astype(np.int64)
+        mesh_idx = annotated[np.concatenate([order[:n], extra]).astype(np.int64)]
+        if cfg.distractors > 0 and len(distractor_meshes):
+            pick = rng.integers(0, len(distractor_meshes), cfg.distractors)
+            mesh_idx = np.concatenate([mesh_idx, distractor_meshes[pick]])
         sel = None if poses is None else [poses[int(k)] for k in mesh_idx]
         R, t, placed = sample_poses(
             rng, radii[mesh_idx], camera, cfg, poses=sel, hulls=hulls, mesh_ids=mesh_idx
         )
         mesh_idx = mesh_idx[placed]
+        mats = draw_materials(rng, plain_arr[mesh_idx], cfg) if cfg.varied_lighting else None
+        is_ann = ids_arr[mesh_idx] != 0
         masks, bbox, px_all = whole_silhouettes(renderer, K, w, h, mesh_idx, R, t)
         keep = np.arange(len(mesh_idx))
         while True:
-            out = renderer.render(K, w, h, mesh_idx[keep], R[keep], t[keep], light_dir=light, ambient=ambient)
+            out = renderer.render(
+                K,
+                w,
+                h,
+                mesh_idx[keep],
+                R[keep],
+                t[keep],
+                light_dir=light,
+                ambient=ambient,
+                light_color=light_color,
+                materials=None if mats is None else mats[keep],
+            )
             visib = np.bincount(out.instance.ravel() + 1, minlength=len(keep) + 1)[1:]
             fract = np.where(px_all[keep] > 0, visib / np.maximum(px_all[keep], 1), 0.0)
+            # Only annotated objects are removed when barely visible; distractors stay clutter.
+            fract = np.where(is_ann[keep], fract, np.inf)
             worst = int(np.argmin(fract)) if len(keep) else -1
             if len(keep) == 0 or fract[worst] >= max(cfg.min_visib_fract, 1e-12):
                 break
             keep = np.delete(keep, worst)
-        if len(keep) >= cfg.min_objects:
-            best = (mesh_idx, R, t, masks, bbox, keep, out, px_all)
+        n_ann = int(is_ann[keep].sum())
+        if n_ann >= cfg.min_objects:
+            best = (mesh_idx, R, t, masks, bbox, keep, out, px_all, is_ann)
             break
-        if best is None or len(keep) > len(best[5]):
-            best = (mesh_idx, R, t, masks, bbox, keep, out, px_all)
+        if best is None or n_ann > best_n:
+            best = (mesh_idx, R, t, masks, bbox, keep, out, px_all, is_ann)
+            best_n = n_ann
     assert best is not None
-    mesh_idx, R, t, masks, bbox, keep, out, px_all = best
+    mesh_idx, R, t, masks, bbox, keep, out, px_all, is_ann = best
 
     if background_files:
         rgb = image_background(rng, background_files, h, w)
@@ -433,8 +496,10 @@ def compose_image(
         noise = rng.normal(0.0, cfg.noise_sigma, rgb.shape)
         rgb = np.clip(rgb.astype(np.float32) + noise, 0, 255).astype(np.uint8)
 
+    slots = np.flatnonzero(is_ann[keep])  # positions in the render of the annotated objects
+    keep = keep[slots]
     amodal = masks[keep]
-    visib_masks = (out.instance[None] == np.arange(len(keep))[:, None, None]) & amodal
+    visib_masks = (out.instance[None] == slots[:, None, None]) & amodal
     valid = out.depth > 0
     gt: list[dict[str, Any]] = []
     info: list[dict[str, Any]] = []
