@@ -273,6 +273,52 @@ def copy_models(models: UserModels, out_root: Path) -> None:
         atomic_write_text(dst / "models_info.json", text + "\n")
 
 
+def write_ply(
+    path: str | Path,
+    vertices: npt.ArrayLike,
+    faces: npt.ArrayLike,
+    colors: npt.ArrayLike | None = None,
+    uvs: npt.ArrayLike | None = None,
+    texture_file: str | None = None,
+    normals: npt.ArrayLike | None = None,
+) -> Path:
+    """Writes a binary little-endian PLY as the BOP models come: ``x y z`` (mm), optional
+    ``nx ny nz``, ``red green blue`` (``colors (V, 3)`` uint8) and ``texture_u texture_v``
+    (``uvs (V, 2)``) with a ``comment TextureFile`` header line naming ``texture_file``."""
+    v = np.asarray(vertices, np.float32)
+    f = np.asarray(faces, np.int32)
+    fields: list[tuple[str, str]] = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    cols: list[npt.NDArray[Any]] = [v[:, 0], v[:, 1], v[:, 2]]
+    if normals is not None:
+        n = np.asarray(normals, np.float32)
+        fields += [("nx", "<f4"), ("ny", "<f4"), ("nz", "<f4")]
+        cols += [n[:, 0], n[:, 1], n[:, 2]]
+    if colors is not None:
+        c = np.asarray(colors, np.uint8)
+        fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
+        cols += [c[:, 0], c[:, 1], c[:, 2]]
+    if uvs is not None:
+        uv = np.asarray(uvs, np.float32)
+        fields += [("texture_u", "<f4"), ("texture_v", "<f4")]
+        cols += [uv[:, 0], uv[:, 1]]
+    vert = np.empty(len(v), dtype=fields)
+    for (name, _), col in zip(fields, cols, strict=True):
+        vert[name] = col
+    face = np.empty(len(f), dtype=[("n", "u1"), ("i", "<i4", (3,))])
+    face["n"], face["i"] = 3, f
+    types = {"<f4": "float", "u1": "uchar"}
+    header = ["ply", "format binary_little_endian 1.0"]
+    if texture_file is not None:
+        header.append(f"comment TextureFile {texture_file}")
+    header.append(f"element vertex {len(v)}")
+    header += [f"property {types[t]} {name}" for name, t in fields]
+    header += [f"element face {len(f)}", "property list uchar int vertex_indices", "end_header"]
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_bytes(("\n".join(header) + "\n").encode() + vert.tobytes() + face.tobytes())
+    return out
+
+
 __all__ = [
     "MIN_DIAMETER_MM",
     "UserModel",
@@ -281,4 +327,5 @@ __all__ = [
     "load_model",
     "load_models",
     "resolve_models_dir",
+    "write_ply",
 ]
