@@ -153,9 +153,13 @@ class SceneSubset:
 
 
 def load_model_config(cfg: TrainConfig) -> Any:
+    from sempose.data.bop import load_json
     from sempose.model import load_config
 
-    return load_config(cfg.model, cfg.model_overrides or None)
+    overrides, info = dict(cfg.model_overrides or {}), Path(cfg.data.root or "-", "models/models_info.json")
+    if "objects" not in overrides and info.is_file():  # no class list given: the dataset's objects
+        overrides["objects"] = sorted(int(k) for k in load_json(info))
+    return load_config(cfg.model, overrides or None)
 
 
 #: Step of the continuous-symmetry discretisation for the symmetry-aware rotation loss (rad):
