@@ -128,6 +128,7 @@ class MeshSet:
         normals: list[_F64],
         uvs: list[_F64 | None] | None = None,
         textures: list[npt.NDArray[np.uint8] | None] | None = None,
+        double_sided: list[bool] | None = None,
     ) -> MeshSet: ...
     def __len__(self) -> int: ...
     @property

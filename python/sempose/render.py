@@ -9,7 +9,8 @@ sampled at its centre.
   nothing is drawn; it is exact for planar faces (perspective-correct ``1/z`` interpolation).
 - Back faces (the side opposite to the winding's normal: counter-clockwise seen from outside, as
   trimesh writes meshes) are culled unless ``cull_backfaces=False``; drawn back faces are lit with
-  the flipped normal. Geometry closer than ``near`` mm is clipped away.
+  the flipped normal (meshes built ``double_sided`` are never culled). Geometry closer than
+  ``near`` mm is clipped away.
 - Colour: ``255 · L ⊙ (m ⊙ c · (ambient + (1 − ambient) · max(0, n · l)) + s · max(0, n · h)^p)``
   with ``c`` the surface colour in [0, 1] (the interpolated vertex colour, or for a textured mesh
   its texture sampled bilinearly at the perspective-correct interpolated UV), ``n`` the
@@ -108,10 +109,12 @@ class Renderer:
         normals: Sequence[npt.ArrayLike],
         uvs: Sequence[npt.ArrayLike | None] | None = None,
         textures: Sequence[npt.ArrayLike | None] | None = None,
+        double_sided: Sequence[bool] | None = None,
     ) -> Renderer:
         """From per-mesh arrays: ``vertices (V,3)`` mm, ``faces (F,3)`` int, ``colors (V,3)``
         in [0, 1], ``normals (V,3)``; optionally per mesh ``uvs (V,2)`` and ``textures (H,W,3)``
-        uint8 RGB (both or neither per mesh; a textured mesh ignores its ``colors``)."""
+        uint8 RGB (both or neither per mesh; a textured mesh ignores its ``colors``) and
+        ``double_sided`` (never back-face culled: open surfaces show their inside)."""
         n = len(vertices)
         uv_list = [None] * n if uvs is None else list(uvs)
         tex_list = [None] * n if textures is None else list(textures)
@@ -123,6 +126,7 @@ class Renderer:
             [_f64(n) for n in normals],
             [None if u is None else _f64(u) for u in uv_list],
             [None if x is None else np.ascontiguousarray(x, dtype=np.uint8) for x in tex_list],
+            None if double_sided is None else [bool(d) for d in double_sided],
         )
         return self
 

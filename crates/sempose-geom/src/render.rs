@@ -66,6 +66,8 @@ pub struct Mesh {
     normals: Vec<[f64; 3]>,
     uvs: Vec<[f64; 2]>,
     texture: Option<Texture>,
+    /// Never back-face culled (open, non-watertight surfaces show their inside).
+    double_sided: bool,
 }
 
 /// A row-major RGB8 image (row 0 at the top) sampled by texture coordinates.
@@ -102,7 +104,13 @@ impl Texture {
     /// Bilinear RGB in `[0, 1]` at texture coordinates `(u, v)` (see the module docs).
     #[inline]
     fn sample(&self, u: f64, v: f64) -> [f64; 3] {
-        let wrap = |a: f64| if (0.0..=1.0).contains(&a) { a } else { a - a.floor() };
+        let wrap = |a: f64| {
+            if (0.0..=1.0).contains(&a) {
+                a
+            } else {
+                a - a.floor()
+            }
+        };
         let (u, v) = (wrap(u), wrap(v));
         let x = u * self.width as f64 - 0.5;
         let y = (1.0 - v) * self.height as f64 - 0.5;
@@ -215,7 +223,15 @@ impl Mesh {
             normals: triples(normals),
             uvs: Vec::new(),
             texture: None,
+            double_sided: false,
         })
+    }
+
+    /// Marks the mesh as double-sided: its back faces are drawn even when the render
+    /// options cull back faces (for open surfaces, whose inside can be seen).
+    pub fn with_double_sided(mut self, double_sided: bool) -> Mesh {
+        self.double_sided = double_sided;
+        self
     }
 
     /// Adds per-vertex texture coordinates `uvs (V·2)` and the texture they index;
@@ -722,13 +738,14 @@ fn setup_instance(
     tris: &mut Vec<Tri>,
 ) {
     let planes = clip_planes(cam, opts.near);
+    let cull = opts.cull_backfaces && !posed.mesh.double_sided;
     let mut poly: Vec<[f64; 3]> = Vec::with_capacity(12);
     let mut tmp: Vec<[f64; 3]> = Vec::with_capacity(12);
     for (fi, f) in posed.mesh.faces.iter().enumerate() {
         let [a, b, c] = [f[0] as usize, f[1] as usize, f[2] as usize];
         let (pa, pb, pc) = (posed.cam[a], posed.cam[b], posed.cam[c]);
         // Front side faces the camera iff ((B−A)×(C−A))·(0 − A) > 0 ⟺ det(A,B,C) < 0.
-        if opts.cull_backfaces && dot(pa, cross(pb, pc)) >= 0.0 {
+        if cull && dot(pa, cross(pb, pc)) >= 0.0 {
             continue;
         }
         if posed.inside[a] && posed.inside[b] && posed.inside[c] {
@@ -992,7 +1009,9 @@ impl MeshSet {
                             &normals_cam[tri.inst as usize],
                             p.mesh.faces[tri.face as usize],
                         );
-                        mat = materials.get(tri.inst as usize).unwrap_or(&default_material);
+                        mat = materials
+                            .get(tri.inst as usize)
+                            .unwrap_or(&default_material);
                         cached = ti;
                     }
                     let ray = [ray_x0 + px as f64 * inv_fx, ray_y, 1.0];

@@ -23,7 +23,8 @@ type SilhouetteOut<'py> = (Bound<'py, PyArray3<u8>>, Bound<'py, PyArray2<i64>>);
 /// indices, `colors (V, 3) float64` in [0, 1], `normals (V, 3) float64` (normalised on
 /// use); optionally `uvs[i] (V, 2) float64` texture coordinates and `textures[i]
 /// (H, W, 3) uint8` RGB (row 0 at the top), both given or both `None` per mesh: a
-/// textured mesh is coloured by its texture instead of `colors`.
+/// textured mesh is coloured by its texture instead of `colors`; `double_sided[i]`: never
+/// cull the back faces of mesh `i` (open surfaces).
 /// Instances refer to meshes by their list index.
 #[pyclass(module = "sempose._geom", frozen)]
 pub struct MeshSet {
@@ -124,7 +125,7 @@ fn camera_and_instances(
 #[pymethods]
 impl MeshSet {
     #[new]
-    #[pyo3(signature = (vertices, faces, colors, normals, uvs=None, textures=None))]
+    #[pyo3(signature = (vertices, faces, colors, normals, uvs=None, textures=None, double_sided=None))]
     fn new<'py>(
         vertices: Vec<Bound<'py, PyAny>>,
         faces: Vec<Bound<'py, PyAny>>,
@@ -132,8 +133,16 @@ impl MeshSet {
         normals: Vec<Bound<'py, PyAny>>,
         uvs: Option<Vec<Option<Bound<'py, PyAny>>>>,
         textures: Option<Vec<Option<Bound<'py, PyAny>>>>,
+        double_sided: Option<Vec<bool>>,
     ) -> PyResult<Self> {
         let n = vertices.len();
+        let double_sided = double_sided.unwrap_or_else(|| vec![false; n]);
+        if double_sided.len() != n {
+            return Err(crate::convert::invalid(format!(
+                "double_sided: expected a list of {n} booleans like vertices, got {}",
+                double_sided.len()
+            )));
+        }
         let uvs = optional_list(uvs, "uvs", n)?;
         let textures = optional_list(textures, "textures", n)?;
         for (name, len) in [
@@ -172,7 +181,8 @@ impl MeshSet {
                     let un = format!("uvs[{i}]");
                     let tn = format!("textures[{i}]");
                     let uv = f64_array(uv, &un, &[Dim::Any, Dim::Is(2)], &["V"])?;
-                    let tex = array::<u8>(tex, &tn, &[Dim::Any, Dim::Any, Dim::Is(3)], &["H", "W"])?;
+                    let tex =
+                        array::<u8>(tex, &tn, &[Dim::Any, Dim::Any, Dim::Is(3)], &["H", "W"])?;
                     let (th, tw) = (tex.shape()[0], tex.shape()[1]);
                     let texture = Texture::new(slice(&tex, &tn)?, tw, th, &tn).map_err(to_py)?;
                     mesh = mesh
@@ -185,7 +195,7 @@ impl MeshSet {
                     )))
                 }
             }
-            meshes.push(mesh);
+            meshes.push(mesh.with_double_sided(double_sided[i]));
         }
         let inner = CoreMeshSet::new(meshes).map_err(to_py)?;
         Ok(MeshSet { inner })

@@ -247,7 +247,7 @@ def _scene_meshes(
             plain.append(m.appearance == "plain")
         if cfg.scene.distractors > 0:
             for o in make_objects(NUM_OBJECTS, cfg.target_faces):
-                meshes.append((*mesh_arrays(o.mesh), None, None))
+                meshes.append((*mesh_arrays(o.mesh), None, None, False))
                 obj_ids.append(0)
                 mesh_objs.append(o.mesh)
                 plain.append(False)
@@ -256,7 +256,7 @@ def _scene_meshes(
     objects: list[ObjectSpec] = [o for o in make_objects(max(ids), cfg.target_faces) if o.obj_id in ids]
     writer.write_models({o.obj_id: o.mesh for o in objects}, {o.obj_id: models_info(o) for o in objects})
     for o in objects:
-        meshes.append((*mesh_arrays(o.mesh), None, None))
+        meshes.append((*mesh_arrays(o.mesh), None, None, False))
         obj_ids.append(o.obj_id)
         mesh_objs.append(o.mesh)
         plain.append(False)

@@ -14,8 +14,9 @@ Every model is checked before anything is rendered, and a bad one is refused wit
 naming its file: no faces, a size that looks like metres (diameter below
 :data:`MIN_DIAMETER_MM`) or is absurdly large (above ``MAX_DIAMETER_MM``), a texture file that is
 missing or unreadable, a texture without coordinates, PLY files and ``models_info.json`` ids that
-do not match. Meshes need not be watertight: visibility comes from the rendered depth, the
-collision test uses convex hulls, and rest poses are computed on the convex hull.
+do not match. Meshes need not be watertight: visibility comes from the rendered depth, open
+meshes are rendered double-sided (their inside shows through holes), the collision test uses
+convex hulls, and rest poses are computed on the convex hull.
 """
 
 from __future__ import annotations
@@ -59,11 +60,21 @@ class UserModel:
     #: ``"texture"``, ``"vertex"`` (vertex colours) or ``"plain"`` (grey).
     appearance: str
     diameter: float
+    #: Not watertight: rendered double-sided (an open surface shows its inside).
+    open_surface: bool
 
     @property
     def arrays(self) -> tuple[Any, ...]:
-        """``(vertices, faces, colors, normals, uvs, texture)``."""
-        return self.vertices, self.faces, self.colors, self.normals, self.uvs, self.texture
+        """``(vertices, faces, colors, normals, uvs, texture, double_sided)``."""
+        return (
+            self.vertices,
+            self.faces,
+            self.colors,
+            self.normals,
+            self.uvs,
+            self.texture,
+            self.open_surface,
+        )
 
 
 @dataclass
@@ -204,6 +215,7 @@ def load_model(path: Path, obj_id: int) -> UserModel:
         texture_path=tex_path,
         appearance=appearance,
         diameter=diameter,
+        open_surface=not mesh.is_watertight,
     )
 
 
