@@ -149,6 +149,7 @@ class MeshSet:
         near: float = 1.0,
         light_color: _F64 | None = None,
         materials: _F64 | None = None,
+        shade: bool = True,
     ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.int32], npt.NDArray[np.uint8]]: ...
     def silhouettes(
         self,

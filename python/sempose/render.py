@@ -152,10 +152,13 @@ class Renderer:
         near: float = 1.0,
         light_color: npt.ArrayLike | None = None,
         materials: npt.ArrayLike | None = None,
+        shade: bool = True,
     ) -> RenderOutput:
         """Renders instances ``mesh_ids (N,)``, ``R (N,3,3)``, ``t (N,3)`` mm seen by ``K (3,3)``
         on a ``width × height`` image; nearer surfaces win (ties: the earlier instance).
-        ``light_color (3,)`` and ``materials (N, 5)`` as in the module docstring."""
+        ``light_color (3,)`` and ``materials (N, 5)`` as in the module docstring. ``shade=False``:
+        only ``instance`` and the z-buffer depth (interpolated ``1/z`` of the snapped vertices,
+        not the exact plane depth) are computed, ``rgb`` stays 0: the cheap pass for visibility."""
         ids, Rm, tm = _poses(mesh_ids, R, t)
         ld = None if light_dir is None else _f64(light_dir)
         depth, inst, rgb = self._set.render(
@@ -171,6 +174,7 @@ class Renderer:
             float(near),
             None if light_color is None else _f64(light_color),
             None if materials is None else _f64(materials),
+            bool(shade),
         )
         return RenderOutput(depth=depth, instance=inst, rgb=rgb)
 

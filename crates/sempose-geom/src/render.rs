@@ -70,12 +70,49 @@ pub struct Mesh {
     double_sided: bool,
 }
 
-/// A row-major RGB8 image (row 0 at the top) sampled by texture coordinates.
+/// A row-major RGB8 image (row 0 at the top) sampled by texture coordinates, with
+/// its mip pyramid (2×2 box-filtered halvings down to 1×1).
 #[derive(Debug, Clone)]
 pub struct Texture {
+    levels: Vec<MipLevel>,
+}
+
+#[derive(Debug, Clone)]
+struct MipLevel {
     width: usize,
     height: usize,
-    data: Vec<u8>,
+    /// RGB plus one padding byte: a texel is one 32-bit load.
+    data: Vec<[u8; 4]>,
+}
+
+impl MipLevel {
+    fn halved(&self) -> MipLevel {
+        let (w, h) = ((self.width / 2).max(1), (self.height / 2).max(1));
+        let mut data = Vec::with_capacity(w * h);
+        for y in 0..h {
+            let (y0, y1) = (
+                (2 * y).min(self.height - 1),
+                (2 * y + 1).min(self.height - 1),
+            );
+            for x in 0..w {
+                let (x0, x1) = ((2 * x).min(self.width - 1), (2 * x + 1).min(self.width - 1));
+                let mut px = [0u8; 4];
+                for (ch, o) in px.iter_mut().take(3).enumerate() {
+                    let sum: u32 = [(x0, y0), (x1, y0), (x0, y1), (x1, y1)]
+                        .iter()
+                        .map(|&(xi, yi)| self.data[yi * self.width + xi][ch] as u32)
+                        .sum();
+                    *o = ((sum + 2) / 4) as u8;
+                }
+                data.push(px);
+            }
+        }
+        MipLevel {
+            width: w,
+            height: h,
+            data,
+        }
+    }
 }
 
 impl Texture {
@@ -94,16 +131,46 @@ impl Texture {
                 format!("sides must be <= {MAX_IMAGE_SIDE}, got {width}x{height}"),
             ));
         }
-        Ok(Texture {
+        let base = MipLevel {
             width,
             height,
-            data: data.to_vec(),
-        })
+            data: data
+                .chunks_exact(3)
+                .map(|c| [c[0], c[1], c[2], 0])
+                .collect(),
+        };
+        let mut levels = vec![base];
+        while let Some(last) = levels.last() {
+            if last.width == 1 && last.height == 1 {
+                break;
+            }
+            let next = last.halved();
+            levels.push(next);
+        }
+        Ok(Texture { levels })
     }
 
-    /// Bilinear RGB in `[0, 1]` at texture coordinates `(u, v)` (see the module docs).
+    /// The mip level whose texels best match the pixels of a triangle with doubled
+    /// areas `uv_area2` (texture coordinates) and `screen_area2` (px²): level 0 when
+    /// the texture is magnified, else the one nearest to one texel per pixel.
     #[inline]
-    fn sample(&self, u: f64, v: f64) -> [f64; 3] {
+    fn level_for(&self, uv_area2: f64, screen_area2: f64) -> usize {
+        let base = &self.levels[0];
+        let texels = uv_area2 * (base.width * base.height) as f64;
+        if !(screen_area2 > 0.0) || !(texels > screen_area2) {
+            return 0;
+        }
+        // round(log2(r) / 2) = floor(log2(2 r)) / 2, floor(log2) from the float's exponent
+        // (a libm log2 per triangle shows in profiles).
+        let e = (((2.0 * texels / screen_area2).to_bits() >> 52) & 0x7ff) as i64 - 1023;
+        ((e.max(0) / 2) as usize).min(self.levels.len() - 1)
+    }
+
+    /// Bilinear RGB in `[0, 1]` at texture coordinates `(u, v)` of mip `level` (see the
+    /// module docs).
+    #[inline]
+    fn sample(&self, level: usize, u: f64, v: f64) -> [f64; 3] {
+        let lv = &self.levels[level];
         let wrap = |a: f64| {
             if (0.0..=1.0).contains(&a) {
                 a
@@ -112,22 +179,22 @@ impl Texture {
             }
         };
         let (u, v) = (wrap(u), wrap(v));
-        let x = u * self.width as f64 - 0.5;
-        let y = (1.0 - v) * self.height as f64 - 0.5;
+        let x = (u * lv.width as f64 - 0.5) as f32;
+        let y = ((1.0 - v) * lv.height as f64 - 0.5) as f32;
         let (x0, y0) = (x.floor(), y.floor());
         let (fx, fy) = (x - x0, y - y0);
-        let clamp_x = |i: f64| (i.max(0.0) as usize).min(self.width - 1);
-        let clamp_y = |j: f64| (j.max(0.0) as usize).min(self.height - 1);
+        let clamp_x = |i: f32| (i.max(0.0) as usize).min(lv.width - 1);
+        let clamp_y = |j: f32| (j.max(0.0) as usize).min(lv.height - 1);
         let (xa, xb) = (clamp_x(x0), clamp_x(x0 + 1.0));
         let (ya, yb) = (clamp_y(y0), clamp_y(y0 + 1.0));
-        let px = |xi: usize, yi: usize| 3 * (yi * self.width + xi);
-        let (p00, p10, p01, p11) = (px(xa, ya), px(xb, ya), px(xa, yb), px(xb, yb));
-        let d = &self.data;
+        let (ra, rb) = (ya * lv.width, yb * lv.width);
+        let d = &lv.data;
+        let (p00, p10, p01, p11) = (d[ra + xa], d[ra + xb], d[rb + xa], d[rb + xb]);
         let mut out = [0.0; 3];
         for (ch, o) in out.iter_mut().enumerate() {
-            let top = d[p00 + ch] as f64 * (1.0 - fx) + d[p10 + ch] as f64 * fx;
-            let bot = d[p01 + ch] as f64 * (1.0 - fx) + d[p11 + ch] as f64 * fx;
-            *o = (top * (1.0 - fy) + bot * fy) * (1.0 / 255.0);
+            let top = p00[ch] as f32 + (p10[ch] as f32 - p00[ch] as f32) * fx;
+            let bot = p01[ch] as f32 + (p11[ch] as f32 - p01[ch] as f32) * fx;
+            *o = ((top + (bot - top) * fy) * (1.0 / 255.0)) as f64;
         }
         out
     }
@@ -433,6 +500,9 @@ pub struct RenderOptions {
     pub near: f64,
     /// Light colour, a factor per RGB channel (`>= 0`).
     pub light_color: [f64; 3],
+    /// Shade the colour image; without, only instance ids and the z-buffer depth
+    /// (interpolated `1/z`, not the exact plane depth) are written, rgb stays 0.
+    pub shade: bool,
 }
 
 impl Default for RenderOptions {
@@ -443,6 +513,7 @@ impl Default for RenderOptions {
             cull_backfaces: true,
             near: 1.0,
             light_color: [1.0; 3],
+            shade: true,
         }
     }
 }
@@ -641,6 +712,14 @@ struct Tri {
     bbox: [i32; 4],
     inst: u32,
     face: u32,
+}
+
+/// What deferred shading reads of a set-up triangle.
+#[derive(Clone, Copy)]
+struct TriMeta {
+    inst: u32,
+    face: u32,
+    screen_area2: f32,
 }
 
 /// Camera-space clip planes `a·p + d >= 0`: near plane and guard band.
@@ -967,10 +1046,43 @@ impl MeshSet {
                 }
             });
 
-        // Deferred shading, row-parallel.
+        // Deferred shading, row-parallel. The pixels' triangles are read from a compact
+        // copy of what shading needs (12 bytes, not the 96 of a `Tri`): the random reads of
+        // whole `Tri`s were the largest cache-miss cost of a frame.
+        let meta: Vec<TriMeta> = tris
+            .par_iter()
+            .map(|t| TriMeta {
+                inst: t.inst,
+                face: t.face,
+                screen_area2: (1.0 / (t.inv_area * SUBPIXEL * SUBPIXEL)) as f32,
+            })
+            .collect();
+        drop(tris);
         let mut depth = vec![0f32; w * h];
         let mut instance = vec![-1i32; w * h];
         let mut rgb = vec![0u8; w * h * 3];
+        if !opts.shade {
+            depth
+                .par_chunks_mut(w)
+                .zip(instance.par_chunks_mut(w))
+                .enumerate()
+                .for_each(|(py, (drow, irow))| {
+                    for px in 0..w {
+                        let ti = winner[py * w + px];
+                        if ti != u32::MAX {
+                            irow[px] = meta[ti as usize].inst as i32;
+                            drow[px] = 1.0 / izbuf[py * w + px];
+                        }
+                    }
+                });
+            return Ok(Frame {
+                width: w,
+                height: h,
+                depth,
+                instance,
+                rgb,
+            });
+        }
         let normals_cam: Vec<Vec<[f64; 3]>> = posed
             .par_iter()
             .zip(instances.par_iter())
@@ -1000,7 +1112,7 @@ impl MeshSet {
                     if ti == u32::MAX {
                         continue;
                     }
-                    let tri = &tris[ti as usize];
+                    let tri = &meta[ti as usize];
                     irow[px] = tri.inst as i32;
                     if ti != cached {
                         let p = &posed[tri.inst as usize];
@@ -1008,6 +1120,7 @@ impl MeshSet {
                             p,
                             &normals_cam[tri.inst as usize],
                             p.mesh.faces[tri.face as usize],
+                            tri.screen_area2 as f64,
                         );
                         mat = materials
                             .get(tri.inst as usize)
@@ -1156,10 +1269,12 @@ struct ShadeTri<'a> {
     c: [[f64; 3]; 3],
     uv: [[f64; 2]; 3],
     texture: Option<&'a Texture>,
+    level: usize,
 }
 
 impl<'a> ShadeTri<'a> {
-    fn new(p: &Posed<'a>, normals: &[[f64; 3]], f: [u32; 3]) -> ShadeTri<'a> {
+    /// `screen_area2`: doubled screen area (px²) of the drawn triangle (mip selection).
+    fn new(p: &Posed<'a>, normals: &[[f64; 3]], f: [u32; 3], screen_area2: f64) -> ShadeTri<'a> {
         let [ia, ib, ic] = [f[0] as usize, f[1] as usize, f[2] as usize];
         let a = p.cam[ia];
         let (e0, e1) = (sub(p.cam[ib], a), sub(p.cam[ic], a));
@@ -1172,6 +1287,18 @@ impl<'a> ShadeTri<'a> {
             [c[0] as f64, c[1] as f64, c[2] as f64]
         };
         let geo_a = dot(geo, a);
+        let (uv, level) = match &p.mesh.texture {
+            Some(tex) => {
+                let uv = [p.mesh.uvs[ia], p.mesh.uvs[ib], p.mesh.uvs[ic]];
+                let (du1, du2) = (
+                    [uv[1][0] - uv[0][0], uv[1][1] - uv[0][1]],
+                    [uv[2][0] - uv[0][0], uv[2][1] - uv[0][1]],
+                );
+                let uv_area2 = (du1[0] * du2[1] - du1[1] * du2[0]).abs();
+                (uv, tex.level_for(uv_area2, screen_area2))
+            }
+            None => ([[0.0; 2]; 3], 0),
+        };
         ShadeTri {
             a,
             e0,
@@ -1190,12 +1317,9 @@ impl<'a> ShadeTri<'a> {
             side: if geo_a > 0.0 { -1.0 } else { 1.0 },
             n: [normals[ia], normals[ib], normals[ic]],
             c: [col(ia), col(ib), col(ic)],
-            uv: if p.mesh.texture.is_some() {
-                [p.mesh.uvs[ia], p.mesh.uvs[ib], p.mesh.uvs[ic]]
-            } else {
-                [[0.0; 2]; 3]
-            },
+            uv,
             texture: p.mesh.texture.as_ref(),
+            level,
         }
     }
 
@@ -1267,7 +1391,7 @@ impl<'a> ShadeTri<'a> {
             Some(tex) => {
                 let u = l0 * self.uv[0][0] + l1 * self.uv[1][0] + l2 * self.uv[2][0];
                 let v = l0 * self.uv[0][1] + l1 * self.uv[1][1] + l2 * self.uv[2][1];
-                tex.sample(u, v)
+                tex.sample(self.level, u, v)
             }
             None => {
                 let mut c = [0.0; 3];

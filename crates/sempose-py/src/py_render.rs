@@ -43,11 +43,13 @@ fn options(
     cull_backfaces: bool,
     near: f64,
     light_color: Option<&Bound<'_, PyAny>>,
+    shade: bool,
 ) -> PyResult<RenderOptions> {
     let mut o = RenderOptions {
         ambient,
         cull_backfaces,
         near,
+        shade,
         ..Default::default()
     };
     if let Some(l) = light_dir {
@@ -224,8 +226,9 @@ impl MeshSet {
     /// Renders instances `(mesh_ids (N,) int64, R (N,3,3), t (N,3) mm)` seen by `K (3,3)`
     /// into `(depth (H,W) float32 mm with 0 = background, instance (H,W) int32 with
     /// -1 = background, rgb (H,W,3) uint8)`. `light_color (3,)`: factor per channel;
-    /// `materials (N,5)`: per instance `(tint_r, tint_g, tint_b, specular, shininess)`.
-    #[pyo3(signature = (K, width, height, mesh_ids, R, t, light_dir=None, ambient=0.3, cull_backfaces=true, near=1.0, light_color=None, materials=None))]
+    /// `materials (N,5)`: per instance `(tint_r, tint_g, tint_b, specular, shininess)`;
+    /// `shade=False`: instance ids and the z-buffer depth only (rgb all 0).
+    #[pyo3(signature = (K, width, height, mesh_ids, R, t, light_dir=None, ambient=0.3, cull_backfaces=true, near=1.0, light_color=None, materials=None, shade=true))]
     #[allow(clippy::too_many_arguments)]
     fn render<'py>(
         &self,
@@ -242,9 +245,10 @@ impl MeshSet {
         near: f64,
         light_color: Option<&Bound<'py, PyAny>>,
         materials: Option<&Bound<'py, PyAny>>,
+        shade: bool,
     ) -> PyResult<RenderOut<'py>> {
         let (cam, inst) = camera_and_instances(&self.inner, K, width, height, mesh_ids, R, t)?;
-        let opts = options(light_dir, ambient, cull_backfaces, near, light_color)?;
+        let opts = options(light_dir, ambient, cull_backfaces, near, light_color, shade)?;
         let mats = self::materials(materials, inst.len())?;
         let inner = &self.inner;
         let frame = py
@@ -280,7 +284,7 @@ impl MeshSet {
     ) -> PyResult<SilhouetteOut<'py>> {
         let (cam, inst) = camera_and_instances(&self.inner, K, width, height, mesh_ids, R, t)?;
         let pad = non_negative("pad", pad)?;
-        let opts = options(None, 0.3, cull_backfaces, near, None)?;
+        let opts = options(None, 0.3, cull_backfaces, near, None, false)?;
         let inner = &self.inner;
         let sil = py
             .detach(|| inner.silhouettes(&cam, &inst, pad, &opts))

@@ -453,20 +453,9 @@ def compose_image(
         is_ann = ids_arr[mesh_idx] != 0
         masks, bbox, px_all = whole_silhouettes(renderer, K, w, h, mesh_idx, R, t)
         keep = np.arange(len(mesh_idx))
-        while True:
-            out = renderer.render(
-                K,
-                w,
-                h,
-                mesh_idx[keep],
-                R[keep],
-                t[keep],
-                light_dir=light,
-                ambient=ambient,
-                light_color=light_color,
-                materials=None if mats is None else mats[keep],
-            )
-            visib = np.bincount(out.instance.ravel() + 1, minlength=len(keep) + 1)[1:]
+        while True:  # visibility from the unshaded pass; the kept set is shaded once below
+            ids_only = renderer.render(K, w, h, mesh_idx[keep], R[keep], t[keep], shade=False)
+            visib = np.bincount(ids_only.instance.ravel() + 1, minlength=len(keep) + 1)[1:]
             fract = np.where(px_all[keep] > 0, visib / np.maximum(px_all[keep], 1), 0.0)
             # Only annotated objects are removed when barely visible; distractors stay clutter.
             fract = np.where(is_ann[keep], fract, np.inf)
@@ -476,13 +465,25 @@ def compose_image(
             keep = np.delete(keep, worst)
         n_ann = int(is_ann[keep].sum())
         if n_ann >= cfg.min_objects:
-            best = (mesh_idx, R, t, masks, bbox, keep, out, px_all, is_ann)
+            best = (mesh_idx, R, t, masks, bbox, keep, mats, px_all, is_ann)
             break
         if best is None or n_ann > best_n:
-            best = (mesh_idx, R, t, masks, bbox, keep, out, px_all, is_ann)
+            best = (mesh_idx, R, t, masks, bbox, keep, mats, px_all, is_ann)
             best_n = n_ann
     assert best is not None
-    mesh_idx, R, t, masks, bbox, keep, out, px_all, is_ann = best
+    mesh_idx, R, t, masks, bbox, keep, mats, px_all, is_ann = best
+    out = renderer.render(
+        K,
+        w,
+        h,
+        mesh_idx[keep],
+        R[keep],
+        t[keep],
+        light_dir=light,
+        ambient=ambient,
+        light_color=light_color,
+        materials=None if mats is None else mats[keep],
+    )
 
     if background_files:
         rgb = image_background(rng, background_files, h, w)
