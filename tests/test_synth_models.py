@@ -134,6 +134,20 @@ def test_plain_model_is_grey_with_material_light_colour_and_specular(tmp_path):
     assert np.ptp(specular) * 255 > 20  # the highlight is visible in the image, not a constant
 
 
+def test_unshaded_pass_gives_the_shaded_pass_instances(tmp_path):
+    # compose_image decides visibility on the cheap unshaded pass and shades the kept set once
+    d = own_models(tmp_path / "mine")
+    user = load_models(d)
+    ren = Renderer.from_arrays(*zip(*(m.arrays for m in user.models), strict=True))
+    R = Rotation.from_euler("xyz", [[20, 30, 0], [-40, 10, 70], [90, 0, 15]], degrees=True).as_matrix()
+    t = np.array([[-30.0, 0.0, 500.0], [20.0, 10.0, 560.0], [0.0, -25.0, 620.0]])
+    full = ren.render(K, W, H, [0, 1, 2], R, t)
+    fast = ren.render(K, W, H, [0, 1, 2], R, t, shade=False)
+    assert len(np.unique(full.instance)) == 4  # all three and background
+    np.testing.assert_array_equal(fast.instance, full.instance)
+    assert not fast.rgb.any() and np.abs(fast.depth - full.depth).max() < 0.05
+
+
 def _box_model(d: Path, obj_id: int, size: float = 80.0) -> trimesh.Trimesh:
     box = trimesh.creation.box((size, 0.75 * size, 0.5 * size))
     write_ply(d / f"obj_{obj_id:06d}.ply", box.vertices, box.faces)

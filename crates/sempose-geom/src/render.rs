@@ -1561,6 +1561,77 @@ mod tests {
     }
 
     #[test]
+    fn texture_sampling_is_bilinear_between_texel_centres_and_mips_average() {
+        // 2 x 2 texture: red channel 0, 100 (top row), 200, 40 (bottom row).
+        let data = [0, 0, 0, 100, 0, 0, 200, 0, 0, 40, 0, 0];
+        let tex = Texture::new(&data, 2, 2, "t").expect("texture");
+        let red = |u: f64, v: f64| tex.sample(0, u, v)[0] * 255.0;
+        // texel centres: u = 0.25, 0.75; v = 0.75 (top row), 0.25 (bottom row)
+        assert!((red(0.25, 0.75) - 0.0).abs() < 1e-3);
+        assert!((red(0.75, 0.25) - 40.0).abs() < 1e-3);
+        assert!((red(0.5, 0.75) - 50.0).abs() < 1e-3);
+        assert!((red(0.5, 0.5) - 85.0).abs() < 1e-3); // mean of the four
+        assert!((red(0.0, 0.75) - 0.0).abs() < 1e-3); // clamped at the edge
+        assert!((red(1.25, 0.75) - red(0.25, 0.75)).abs() < 1e-3); // repeats outside [0, 1]
+        assert_eq!(tex.levels.len(), 2);
+        assert_eq!(tex.levels[1].data[0][0], 85); // (0 + 100 + 200 + 40 + 2) / 4
+                                                  // 4 texels on a 1-px triangle: one level up; magnified: level 0
+        assert_eq!(tex.level_for(1.0, 1.0), 1);
+        assert_eq!(tex.level_for(0.1, 1.0), 0);
+    }
+
+    #[test]
+    fn default_material_and_white_light_shade_as_plain_lambert() {
+        let set = MeshSet::new(vec![quad(0.0, 1000.0)]).expect("set");
+        let inst = Instance {
+            mesh: 0,
+            r: EYE,
+            t: [0.0, 0.0, 800.0],
+        };
+        let opts = RenderOptions {
+            light_dir: [0.3, 0.2, -1.0],
+            ..Default::default()
+        };
+        let a = set.render(&cam(), &[inst], &opts).expect("render");
+        let b = set
+            .render_with(&cam(), &[inst], &opts, &[Material::default()])
+            .expect("render");
+        assert_eq!(a, b);
+        let c = set
+            .render(
+                &cam(),
+                &[inst],
+                &RenderOptions {
+                    shade: false,
+                    ..opts
+                },
+            )
+            .expect("render");
+        assert_eq!(c.instance, a.instance);
+        assert!(c.rgb.iter().all(|&x| x == 0));
+        assert!(c
+            .depth
+            .iter()
+            .zip(&a.depth)
+            .all(|(x, y)| (x - y).abs() < 1e-3));
+    }
+
+    #[test]
+    fn double_sided_meshes_are_not_culled() {
+        let flip = [1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0];
+        let inst = Instance {
+            mesh: 0,
+            r: flip,
+            t: [0.0, 0.0, 800.0],
+        };
+        let set = MeshSet::new(vec![quad(0.0, 1000.0).with_double_sided(true)]).expect("set");
+        let f = set
+            .render(&cam(), &[inst], &RenderOptions::default())
+            .expect("render");
+        assert!(f.instance.iter().all(|&i| i == 0));
+    }
+
+    #[test]
     fn bad_inputs_are_errors() {
         assert!(Mesh::new(&[0.0; 9], &[0, 1, 3], &[0.5; 9], &[0.0; 9], "m").is_err());
         assert!(Mesh::new(&[0.0; 9], &[0, 1, 2], &[1.5; 9], &[0.0; 9], "m").is_err());
