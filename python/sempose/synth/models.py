@@ -186,7 +186,8 @@ def load_model(path: Path, obj_id: int) -> UserModel:
         uvs = np.ascontiguousarray(uv, np.float64)
         if not np.isfinite(uvs).all():
             raise DatasetError(f"{path}: texture coordinates contain NaN or Inf")
-    vc = getattr(mesh.visual, "vertex_colors", None) if mesh.visual.kind == "vertex" else None
+    visual = mesh.visual
+    vc = getattr(visual, "vertex_colors", None) if getattr(visual, "kind", None) == "vertex" else None
     if texture is not None:
         appearance = "texture"
         colors = np.full((len(v), 3), PLAIN_GREY)
