@@ -60,7 +60,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     parser.add_argument(
         "--distractors", type=nonneg_int, default=0, metavar="N",
-        help="with --models: N built-in objects per image as unannotated distractors (default 0)",
+        help="with --models: N built-in objects per image as unannotated distractors (default: 0)",
     )  # fmt: skip
     parser.add_argument(
         "--lighting", choices=("plain", "varied"), default=None,
