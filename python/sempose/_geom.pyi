@@ -127,6 +127,9 @@ class MeshSet:
         faces: list[_Ids],
         colors: list[_F64],
         normals: list[_F64],
+        uvs: list[_F64 | None] | None = None,
+        textures: list[npt.NDArray[np.uint8] | None] | None = None,
+        double_sided: list[bool] | None = None,
     ) -> MeshSet: ...
     def __len__(self) -> int: ...
     @property
@@ -145,6 +148,9 @@ class MeshSet:
         ambient: float = 0.3,
         cull_backfaces: bool = True,
         near: float = 1.0,
+        light_color: _F64 | None = None,
+        materials: _F64 | None = None,
+        shade: bool = True,
     ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.int32], npt.NDArray[np.uint8]]: ...
     def silhouettes(
         self,
