@@ -20,7 +20,7 @@ from sempose.data.bop import BopDataset, compute_model_info
 from sempose.errors import DatasetError
 from sempose.render import Renderer
 from sempose.synth.models import load_model, load_models, write_ply
-from test_synth import check_images
+from support.synth_checks import check_images
 
 REPO = Path(__file__).resolve().parents[1]
 K = np.array([[600.0, 0.0, 80.3], [0.0, 610.0, 59.7], [0.0, 0.0, 1.0]])

@@ -29,7 +29,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from sempose.data.bop import MAX_DIAMETER_MM, BopDataset
+from sempose.data.bop import BopDataset
+from sempose.data.bop.models_info import MAX_DIAMETER_MM
 from sempose.errors import DatasetError, InvalidInputError
 
 F64 = npt.NDArray[np.float64]

@@ -154,7 +154,7 @@ class SceneSubset:
 
 
 def load_model_config(cfg: TrainConfig) -> Any:
-    from sempose.data.bop import load_json
+    from sempose.data.bop.files import load_json
     from sempose.model import load_config
 
     overrides, info = dict(cfg.model_overrides or {}), Path(cfg.data.root or "-", "models/models_info.json")
