@@ -60,7 +60,7 @@ data:
     dropout_holes: 4
     dropout_size: 0.1
     invert_prob: 0.0
-    background_dir: null          # REQUIRED with background_prob > 0: --set data.augment.background_dir=...
+    background_dir: null          # REQUIRED with background_prob > 0: PASCAL VOC 2012 JPEGImages (README, LM-O)
     background_prob: 0.5          # as GDR-Net's CHANGE_BG_PROB on PBR
     scale: 0.0                    # scale/shift changes K; off to stay with the paper's fixed camera
     shift: 0.0

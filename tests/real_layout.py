@@ -5,7 +5,7 @@
 - non-contiguous object ids (LM-O: 1, 5, 6, 8, 9, 10, 11, 12; or YCB-V's 1..21) with
   ``models/`` and a sub-sampled ``models_eval/`` beside it (BOP evaluates on models_eval),
   symmetries for LM-O 10 and 11 / YCB-V 13, 16, 19, 20, 21 in models_info;
-- ``train_pbr`` with JPEG rgb, scenes numbered 000000, 000001 whose image ids restart at 0
+- ``train_pbr`` with JPEG rgb, scenes numbered 000000, 000049 whose image ids restart at 0
   (PBR's 1,000-image scenes), depth_scale 0.1; ``train_real`` (YCB-V) and ``test`` with PNG rgb,
   depth_scale 1.0, non-contiguous test image ids, per-image ``cam_K`` (differs from camera.json);
 - test images where one object has 2-3 instances, so ``inst_count > 1`` in
@@ -167,7 +167,8 @@ def make_real_layout(root: str | Path, kind: str = "lmo", seed: int = 0, n_test:
     ren = Renderer([meshes[o] for o in ids])
     test_scene = 2 if kind == "lmo" else 48
     out = RealLayout(root=root, obj_ids=ids, test_scene=test_scene, keyframe=root / "keyframe.txt")
-    _write_split(w, ren, ids, "train_pbr", {0: [0, 1, 2], 1: [0, 1]}, rng, "jpg", 0.1, True, 1e-6, out)
+    # scene 49: the held-out validation scene of configs/lmo.yaml and configs/ycbv.yaml
+    _write_split(w, ren, ids, "train_pbr", {0: [0, 1, 2], 49: [0, 1]}, rng, "jpg", 0.1, True, 1e-6, out)
     if kind == "ycbv":
         _write_split(w, ren, ids, "train_real", {0: [1, 2]}, rng, "png", 1.0, False, 1e-2, out)
     test_ims = [3 * k + 1 for k in range(n_test)]  # 1, 4, 7, ...: gaps as in real test splits

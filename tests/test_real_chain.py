@@ -10,6 +10,8 @@ import re
 import shlex
 from pathlib import Path
 
+import cv2
+import numpy as np
 import pytest
 
 from real_layout import make_real_layout
@@ -17,8 +19,8 @@ from sempose.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
 HEADING = "## Evaluating on YCB-V / LM-O"
-# Size and steps only (plus the device), whatever configs/lmo.yaml and configs/ycbv.yaml say
-# about backbone weights, validation or schedule.
+# Sizes, steps and the device only (as the README says): augmentation, validation scene and the
+# rest of configs/lmo.yaml and configs/ycbv.yaml run as written.
 TRAIN_SET = [
     "model=sempose-r18-cpu",
     "model_overrides.input_size=[128,96]",
@@ -37,9 +39,6 @@ TRAIN_SET = [
     "schedule.ckpt_every=0",
     "data.num_workers=0",
     "data.epoch_size=4",
-    "data.augment.enabled=false",
-    "data.val.split=train_pbr",
-    "data.val.scenes=[1]",
     "data.val.max_images=2",
     "data.val.batch_size=2",
 ]
@@ -63,7 +62,7 @@ def readme_commands(dataset: str) -> list[list[str]]:
 
 def _run(argv: list[str], root: Path, tmp: Path) -> int:
     def fix(a: str) -> str:
-        a = a.replace("/data/bop/", f"{root.parent}/")
+        a = a.replace("/data/bop/", f"{root.parent}/").replace("/data/VOCdevkit/", f"{tmp}/VOCdevkit/")
         if a.startswith("runs/"):
             a = str(tmp / a)
         if a.startswith("configs/"):
@@ -90,6 +89,11 @@ def test_readme_commands_run_on_a_real_layout(tmp_path, dataset, capsys):
     rl = make_real_layout(data / dataset, dataset)
     if dataset == "ycbv":
         (data / dataset / "keyframe.txt").write_text(rl.keyframe.read_text())
+    voc = tmp_path / "VOCdevkit" / "VOC2012" / "JPEGImages"  # the README's background photos
+    voc.mkdir(parents=True)
+    for k in range(3):
+        photo = np.random.default_rng(k).integers(0, 255, (60 + 10 * k, 80, 3), dtype=np.uint8)
+        assert cv2.imwrite(str(voc / f"2008_00000{k}.jpg"), photo)
     for argv in cmds:
         rc = _run(argv, rl.root, tmp_path)
         assert rc == 0, (argv, capsys.readouterr().err[-2000:])
