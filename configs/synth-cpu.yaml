@@ -25,7 +25,7 @@ data:
     - {split: train_pbr, ratio: 1.0}
   val:
     split: train_pbr              # held out: scene 7 is removed from training
-    scenes: [7]
+    scenes: [7]                   # needs >= 800 images at 100 per scene; fewer: --set data.val.scenes=[<a scene>]
     max_images: 24                # evenly spaced over the scene
     batch_size: 8
     score_threshold: 0.01

@@ -126,7 +126,7 @@ def test_predict_overlay_label_is_white_on_dark():
     det = Detection(2, 0.87, np.array([100.0, 120, 180, 200]), np.eye(3), np.array([0.0, 0, 500]))
     out = draw_overlay(img, K, [det], models_info={2: {"name": "crate", "min_x": -5, "min_y": -5,
                        "min_z": -5, "size_x": 10, "size_y": 10, "size_z": 10}})  # fmt: skip
-    label = out[100:120, 100:220]  # just above the box
+    label = out[216:237, 200:300]  # just above the box, at the 2x upscale of a 320 px image
     assert (label.max(axis=-1) < 80).mean() > 0.3  # a dark box
     assert (label.min(axis=-1) > 230).sum() > 20  # white text
 

@@ -177,24 +177,28 @@ def test_checkpoint_errors(trained, tmp_path) -> None:
         read_rgb(bad)
 
 
-def test_overlay_draws_projected_points() -> None:
+def test_overlay_draws_the_model_contour_not_its_points() -> None:
+    from sempose.overlay import Model
     from sempose.predict import Detection, draw_overlay, object_color
 
-    # large enough that the label (drawn last, above the 2D box) covers none of the points
+    # a 20 mm square plate facing the camera at 100 mm: its silhouette is the square of half-width
+    # 500 * 10 / 100 = 50 px about the principal point (independent projection)
     K = np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]])
-    pts = np.array([[0.0, 0, 0], [10.0, 0, 0], [0, -10.0, 0]])
+    v = np.array([[-10.0, -10, 0], [10, -10, 0], [10, 10, 0], [-10, 10, 0]])
+    plate = Model(v, np.array([[0, 1, 2], [0, 2, 3]]), 28.3, False, "plate")
     R, t = np.eye(3), np.array([0.0, 0, 100.0])
     img = np.zeros((480, 640, 3), np.uint8)
-    det = Detection(2, 0.9, np.array([300.0, 400, 340, 440]), R, t)
-    out = draw_overlay(img, K, [det], model_points={2: pts})
-    # independent projection: u = fx x / z + cx
-    for x, y, _ in pts:
-        u, v = 500 * x / 100 + 319.5, 500 * y / 100 + 239.5
-        assert tuple(out[int(round(v)), int(round(u))]) == object_color(2)
+    det = Detection(2, 0.9, np.array([260.0, 180, 380, 300]), R, t)
+    out = draw_overlay(img, K, [det], model_points={2: plate}, legend=False)
+    assert out.shape == img.shape  # 640 px wide: no upscale
+    color = np.all(out == object_color(2), axis=-1)
+    assert color[240, 268:272].any() and color[240, 368:372].any()  # left and right edges (x = 270, 370)
+    assert not color[200:280, 290:350].any()  # the inside stays the image: no point cloud
     assert object_color(2) != object_color(3)
     info = {2: {"min_x": -5, "min_y": -5, "min_z": -5, "size_x": 10, "size_y": 10, "size_z": 10}}
     boxed = draw_overlay(img, K, [det], models_info=info)
     assert (boxed != 0).any()
+    assert boxed.shape[0] > img.shape[0]  # the legend strip below
 
 
 def test_gt_detections_written_by_predict_score_full_recall(trained, tmp_path) -> None:
@@ -211,7 +215,7 @@ def test_gt_detections_written_by_predict_score_full_recall(trained, tmp_path) -
         device = torch.device("cpu")
         calls: list = []
 
-        def predict_batch(self, images, Ks):
+        def predict_batch(self, images, Ks, raw=False):
             key = self.calls.pop(0)
             return [[Detection(g["obj_id"], 1.0, np.zeros(4), g["R"], g["t"]) for g in gt[k]] for k in key]
 

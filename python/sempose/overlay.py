@@ -59,6 +59,7 @@ __all__ = [
     "object_name",
     "scored_estimates",
     "silhouette_contours",
+    "upscale_factor",
     "write_evaluated_overlays",
 ]
 
@@ -224,7 +225,8 @@ def match_estimates(
     return out
 
 
-def _upscale(w: int) -> int:
+def upscale_factor(w: int) -> int:
+    """The integer upscale at which an image ``w`` px wide is drawn (at least :data:`MIN_WIDTH`)."""
     return max(1, math.ceil(MIN_WIDTH / max(w, 1)))
 
 
@@ -267,7 +269,7 @@ def draw_evaluated(
     ``{"obj_id", "R", "t"}`` mm) and ``estimates`` (the ones to draw, e.g. from
     :func:`scored_estimates`), coloured by correctness (see the module docstring)."""
     h, w = image.shape[:2]
-    s = _upscale(w)
+    s = upscale_factor(w)
     img = cv2.resize(np.ascontiguousarray(image), (w * s, h * s), interpolation=cv2.INTER_CUBIC)
     Ks = np.asarray(K, np.float64).copy()
     Ks[:2] *= s

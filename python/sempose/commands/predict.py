@@ -9,8 +9,12 @@ Examples::
 
 Outputs are described in :mod:`sempose.predict`. With ``--images``, the CSV uses ``scene_id`` 0 and
 ``im_id`` = the file's position in the sorted glob; JSON/overlay files are named by file stem,
-``<stem>_<im_id>`` where stems repeat (``a/x.png``, ``b/x.png``). Detections scored below
-``--score-threshold`` (default: 0.1) are dropped.
+``<stem>_<im_id>`` where stems repeat (``a/x.png``, ``b/x.png``).
+
+The outputs hold the final detections: scored at least the threshold chosen on validation
+(stored in the checkpoint; 0.1 when it has none, ``--score-threshold`` to override), per object
+and image at most ``--max-per-object`` (3). ``--raw-topk`` writes the network's top-k candidates
+instead (up to 100 per image; the evaluator scores the top ``inst_count`` per object either way).
 """
 
 from __future__ import annotations
@@ -29,10 +33,6 @@ from sempose.commands._args import (
 )
 from sempose.errors import InvalidInputError
 
-#: ``--score-threshold`` default: the demo's checkpoints keep detections down to 0.01 (for the BOP
-#: matching of an under-confident network), which writes ~100 detections per image; 0.1 keeps the
-#: plausible ones.
-DEFAULT_SCORE_THRESHOLD = 0.1
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -57,9 +57,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--score-threshold",
         type=unit_float,
-        default=DEFAULT_SCORE_THRESHOLD,
-        help="drop detections scored below it (0: keep every detection the model's own "
-        "post-processing threshold lets through)",
+        default=None,
+        help="final detections score at least this (default: the threshold chosen on validation, "
+        "stored in the checkpoint, else 0.1); with --raw-topk it filters the candidates",
+    )
+    parser.add_argument(
+        "--max-per-object", type=positive_int, default=3, help="final detections per object and image"
+    )
+    parser.add_argument(
+        "--raw-topk",
+        action="store_true",
+        help="write the network's top-k candidates (its class-wise NMS, up to 100 per image) "
+        "instead of the final detections",
     )
     parser.add_argument(
         "--amp",
@@ -78,7 +87,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--overlay-points",
         type=nonneg_int,
         default=2000,
-        help="model points drawn per object (0: projected 3D boxes instead)",
+        help="overlays draw the models' contours (0: projected 3D boxes instead)",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -94,16 +103,10 @@ def _models(
     ds = BopDataset(root, models_dir=models_dir)
     info = ds.models_info
     points = {}
-    if n_points > 0:
-        import numpy as np
+    if n_points > 0:  # the meshes: overlays draw their contours, as the report's
+        from sempose.overlay import load_models
 
-        rng = np.random.default_rng(0)
-        for oid in obj_ids:
-            if oid in info and ds.model_path(oid).is_file():
-                pts = ds.model_points(oid)
-                if len(pts) > n_points:
-                    pts = pts[rng.choice(len(pts), n_points, replace=False)]
-                points[oid] = pts
+        points = load_models(ds, [o for o in obj_ids if o in info and ds.model_path(o).is_file()], [])
     return points, info
 
 
@@ -125,7 +128,11 @@ def run(args: argparse.Namespace) -> int:
         raise InvalidInputError("--device mps: MPS is not available on this machine")
     amp = {"none": None, "bf16": torch.bfloat16, "fp16": torch.float16}[args.amp]
     net = SEMPose.from_checkpoint(
-        args.checkpoint, device=args.device, score_threshold=args.score_threshold, amp=amp
+        args.checkpoint,
+        device=args.device,
+        score_threshold=args.score_threshold,
+        amp=amp,
+        max_per_object=args.max_per_object,
     )
     if args.images is not None:
         if args.camera is None:
@@ -159,9 +166,16 @@ def run(args: argparse.Namespace) -> int:
         model_points=points,
         models_info=info,
         progress=not args.no_progress,
+        raw=args.raw_topk,
+    )
+    what = (
+        "top-k candidates"
+        if args.raw_topk
+        else f"final detections (score >= {net.score_threshold:.3g} from {net.threshold_source}, "
+        f"<= {net.max_per_object} per object)"
     )
     print(
-        f"sempose predict: {summary['images']} images, {summary['detections']} detections, "
+        f"sempose predict: {summary['images']} images, {summary['detections']} {what}, "
         f"{1000 * summary['mean_time_s']:.1f} ms/image; results {summary['csv']}"
     )
     return 0

@@ -229,6 +229,7 @@ def predict(cfg: DemoConfig, root: Path, out: Path, checkpoint: Path) -> dict[st
         model_points=_model_points(ds, net.objects),
         models_info=ds.models_info,
         progress=cfg.progress,
+        raw=True,  # the evaluated CSV keeps every candidate, as BOP results do
     )
     return {"csv": csv, "reused": False, "images": s["images"], "detections": s["detections"],
             "ms_per_image": round(1000 * s["mean_time_s"], 1)}  # fmt: skip

@@ -70,9 +70,14 @@ def _batched(items: Sequence[ImageItem], n: int) -> Iterator[list[ImageItem]]:
 
 
 def predict_items(
-    net: SEMPose, items: Sequence[ImageItem], batch_size: int = 8, progress: bool = True
+    net: SEMPose,
+    items: Sequence[ImageItem],
+    batch_size: int = 8,
+    progress: bool = True,
+    raw: bool = False,
 ) -> Iterator[tuple[ImageItem, np.ndarray, F64, list[Detection], float]]:
-    """Runs batches; yields ``(item, rgb, K, detections, seconds per image)``."""
+    """Runs batches; yields ``(item, rgb, K, detections, seconds per image)``: the final
+    detections, or with ``raw`` the network's top-k candidates."""
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -82,7 +87,7 @@ def predict_items(
         for chunk in _batched(items, max(1, batch_size)):
             t0 = time.perf_counter()
             loaded = [it.load() for it in chunk]
-            dets = net.predict_batch([a for a, _ in loaded], [k for _, k in loaded])
+            dets = net.predict_batch([a for a, _ in loaded], [k for _, k in loaded], raw)
             if net.device.type == "cuda":
                 torch.cuda.synchronize(net.device)
             per_image = (time.perf_counter() - t0) / len(chunk)
@@ -141,8 +146,9 @@ def run_prediction(
     model_points: Mapping[int, F64] | None = None,
     models_info: Mapping[int, Mapping[str, Any]] | None = None,
     progress: bool = True,
+    raw: bool = False,
 ) -> dict[str, Any]:
-    """Predicts ``items`` and writes the CSV (when ``csv_name``), JSONs and overlays (see the module
+    """Predicts ``items`` (final detections, or with ``raw`` the top-k candidates) and writes the CSV (when ``csv_name``), JSONs and overlays (see the module
     docstring). Returns ``{"csv": path | None, "images": n, "detections": n, "mean_time_s": t}``."""
     out = Path(out_dir)
     (out / "json").mkdir(parents=True, exist_ok=True)
@@ -151,7 +157,7 @@ def run_prediction(
     records: list[dict[str, Any]] = []
     times: list[float] = []
     n_det = 0
-    for it, rgb, K, dets, dt in predict_items(net, items, batch_size, progress):
+    for it, rgb, K, dets, dt in predict_items(net, items, batch_size, progress, raw):
         times.append(dt)
         n_det += len(dets)
         for d in dets:

@@ -23,6 +23,7 @@ from sempose.device import select_device
 from sempose.errors import ConfigError, InvalidInputError
 from sempose.geometry import scale_intrinsics
 from sempose.model import build_model
+from sempose.predict.final import DEFAULT_MAX_PER_OBJECT, DEFAULT_SCORE_THRESHOLD, final_detections
 
 F64 = npt.NDArray[np.float64]
 
@@ -71,12 +72,20 @@ def check_K(K: Any, name: str = "K") -> F64:
 class SEMPose:
     """A trained SEMPose network ready for inference (batched, any image size).
 
+    :meth:`predict` returns the final detections (:mod:`sempose.predict.final`: a score
+    threshold, per object at most ``max_per_object``); ``raw=True`` the network's top-k
+    candidates.
+
     Args:
         model: a :class:`sempose.model.SEMPoseNet` network.
         device: ``"auto"`` (CUDA when available), ``"cpu"``, ``"cuda"`` or a ``torch.device``.
-        score_threshold: detections below it are dropped (None: the model config's threshold).
+        score_threshold: final detections score at least this (None: the threshold chosen on
+            validation when the checkpoint has one, else
+            :data:`~sempose.predict.final.DEFAULT_SCORE_THRESHOLD`). Given explicitly, it also
+            filters the raw candidates.
         amp: ``torch.bfloat16`` / ``torch.float16`` runs the network (not the decoding) under
             autocast on CUDA, with channels_last; None: float32.
+        max_per_object: final detections per object and image.
     """
 
     def __init__(
@@ -85,6 +94,7 @@ class SEMPose:
         device: str | torch.device = "auto",
         score_threshold: float | None = None,
         amp: torch.dtype | None = None,
+        max_per_object: int = DEFAULT_MAX_PER_OBJECT,
     ):
         self.device = select_device(device)
         # Any: a SEMPoseNet, whose postprocess and cfg nn.Module's type does not know
@@ -94,7 +104,15 @@ class SEMPose:
             raise InvalidInputError("model: expected a sempose.model.SEMPoseNet network (with .cfg)")
         self.width, self.height = (int(v) for v in cfg.input_size)
         self.objects = list(cfg.objects)
-        self.score_threshold = score_threshold
+        if max_per_object < 1:
+            raise InvalidInputError(f"max_per_object: expected >= 1, got {max_per_object}")
+        #: the explicit threshold (filters raw candidates too); None: raw candidates unfiltered
+        self.raw_score_threshold = score_threshold
+        #: the final detections' threshold
+        self.score_threshold = DEFAULT_SCORE_THRESHOLD if score_threshold is None else float(score_threshold)
+        #: where the final threshold comes from (``sempose predict`` prints it)
+        self.threshold_source = "given" if score_threshold is not None else "default"
+        self.max_per_object = int(max_per_object)
         self.amp = amp
         if amp is not None and self.device.type == "cuda":
             self.model = self.model.to(memory_format=torch.channels_last)
@@ -106,8 +124,11 @@ class SEMPose:
         device: str | torch.device = "auto",
         score_threshold: float | None = None,
         amp: torch.dtype | None = None,
+        max_per_object: int = DEFAULT_MAX_PER_OBJECT,
     ) -> SEMPose:
         """Loads ``latest.pt``/``best.pt`` from ``sempose train`` (``weights_only=True``).
+        ``score_threshold`` None: the checkpoint's ``metrics["score_threshold"]`` (chosen on
+        validation, :func:`sempose.predict.final.choose_score_threshold`) when it has one.
 
         Raises DatasetError for a missing/corrupt file and ConfigError when the weights do not fit
         the model config stored in the checkpoint."""
@@ -120,7 +141,12 @@ class SEMPose:
             model.load_state_dict(ck["model"])
         except RuntimeError as exc:
             raise ConfigError(f"checkpoint {path}: the weights do not fit its model config: {exc}") from exc
-        return cls(model, device, score_threshold, amp)
+        net = cls(model, device, score_threshold, amp, max_per_object)
+        stored = (ck.get("metrics") or {}).get("score_threshold")
+        if score_threshold is None and isinstance(stored, int | float) and 0.0 <= stored <= 1.0:
+            net.score_threshold = float(stored)
+            net.threshold_source = "validation"
+        return net
 
     # -- inference ----------------------------------------------------------------------------
 
@@ -142,8 +168,11 @@ class SEMPose:
         return x, torch.as_tensor(np.stack(k_in)), torch.as_tensor(np.stack(k_orig))
 
     @torch.no_grad()
-    def predict_batch(self, images: Sequence[np.ndarray], Ks: Sequence[Any]) -> list[list[Detection]]:
-        """Detections of several images (one forward pass): list per image, by descending score."""
+    def predict_batch(
+        self, images: Sequence[np.ndarray], Ks: Sequence[Any], raw: bool = False
+    ) -> list[list[Detection]]:
+        """Detections of several images (one forward pass): list per image, by descending score;
+        the final detections, or with ``raw`` the network's top-k candidates."""
         if len(images) != len(Ks):
             raise InvalidInputError(f"images ({len(images)}) and K ({len(Ks)}) must have the same length")
         if not images:
@@ -152,12 +181,12 @@ class SEMPose:
         sizes = [tuple(int(v) for v in img.shape[:2]) for img in images]
         if self.amp is not None and self.device.type == "cuda":
             with torch.autocast(device_type="cuda", dtype=self.amp):
-                raw = self.model(x.contiguous(memory_format=torch.channels_last))
+                heads = self.model(x.contiguous(memory_format=torch.channels_last))
         else:
-            raw = self.model(x)
+            heads = self.model(x)
         # decoding in float32 (bf16 would cost millimetres on t)
-        raw = {k: (v.float() if torch.is_floating_point(v) else v) for k, v in raw.items()}
-        outs = self.model.postprocess(raw, k_in.float(), orig_K=k_orig.float(), orig_sizes=sizes)
+        heads = {k: (v.float() if torch.is_floating_point(v) else v) for k, v in heads.items()}
+        outs = self.model.postprocess(heads, k_in.float(), orig_K=k_orig.float(), orig_sizes=sizes)
         result = []
         for o in outs:
             o = {
@@ -173,14 +202,17 @@ class SEMPose:
                     o["t"][j].astype(np.float64),
                 )
                 for j in range(len(o["scores"]))
-                if self.score_threshold is None or o["scores"][j] >= self.score_threshold
+                if self.raw_score_threshold is None or o["scores"][j] >= self.raw_score_threshold
             ]
+            if not raw:
+                dets = final_detections(dets, self.score_threshold, self.max_per_object)
             result.append(dets)
         return result
 
-    def predict(self, image: np.ndarray, K: Any) -> list[Detection]:
-        """Detections in one RGB image ``(H, W, 3)`` uint8 with intrinsics ``K (3, 3)`` px."""
-        return self.predict_batch([image], [K])[0]
+    def predict(self, image: np.ndarray, K: Any, raw: bool = False) -> list[Detection]:
+        """Detections in one RGB image ``(H, W, 3)`` uint8 with intrinsics ``K (3, 3)`` px: the
+        final ones, or with ``raw`` the network's top-k candidates."""
+        return self.predict_batch([image], [K], raw)[0]
 
 
 __all__ = ["Detection", "SEMPose", "check_K", "check_image"]

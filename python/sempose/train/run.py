@@ -26,8 +26,18 @@ from torch import nn
 
 from sempose.device import current_dist
 from sempose.errors import ConfigError
-from sempose.train.config import TrainConfig, held_out_sources
+from sempose.train.config import TrainConfig, held_out_sources, is_test_split
 from sempose.train.trainer import Trainer, sempose_step
+
+
+def scenes_hint(split: Any) -> str:
+    """What to set when ``data.val.scenes`` names scenes a split lacks: the scenes it has and a
+    ``--set`` that holds out its last one (a small dataset has fewer scenes than a config expects)."""
+    ids = list(split.scene_ids)
+    if not ids:
+        return " (it has no scenes)"
+    shown = ", ".join(str(i) for i in ids[:10]) + (", ..." if len(ids) > 10 else "")
+    return f" (it has scenes {shown}): hold out one of them, e.g. --set data.val.scenes=[{ids[-1]}]"
 
 
 class Validator:
@@ -53,8 +63,7 @@ class Validator:
             missing = sorted(set(int(x) for x in scenes) - set(self.split.scene_ids))
             if missing:
                 raise ConfigError(
-                    f"data.val.scenes: scenes {missing} are not in {self.split.path} "
-                    f"(it has {self.split.scene_ids[:10]}{' ...' if len(self.split.scene_ids) > 10 else ''})"
+                    f"data.val.scenes: scenes {missing} are not in {self.split.path}{scenes_hint(self.split)}"
                 )
             keep = set(int(x) for x in scenes)
             ids = [(sc, im) for sc, im in ids if sc in keep]
@@ -77,6 +86,7 @@ class Validator:
             raise ConfigError(
                 f"validation split {self.split.path} has no target of the model's objects {sorted(objs)}"
             )
+        self.inst_count = counts
         self.evaluator = Evaluator(self.dataset, split, targets=targets)
         self.batch_size = batch_size
         self.score_threshold = score_threshold
@@ -84,13 +94,14 @@ class Validator:
     def __call__(self, model: nn.Module, step: int) -> dict[str, Any]:
         from sempose.data.results import Results
         from sempose.predict import SEMPose, predict_items, split_items
+        from sempose.predict.final import choose_score_threshold
 
         t0 = time.time()
         device = next(model.parameters()).device
         net = SEMPose(model, device=device, score_threshold=self.score_threshold)
         records: list[dict[str, Any]] = []
         for it, _rgb, _K, dets, dt in predict_items(
-            net, split_items(self.split, self.image_ids), self.batch_size, progress=False
+            net, split_items(self.split, self.image_ids), self.batch_size, progress=False, raw=True
         ):
             records.extend(
                 {
@@ -115,6 +126,10 @@ class Validator:
         mean = res.metrics.get("mean_over_objects", {})
         if isinstance(mean.get("add_or_adds_recall_0.1d"), int | float):
             out["mean_add_or_adds_recall_0.1d"] = mean["add_or_adds_recall_0.1d"]
+        if not is_test_split(self.split.name):  # never a threshold chosen on a test split
+            thr = choose_score_threshold(records, self.inst_count)
+            if thr is not None:  # stored in the checkpoints: the predictor's final threshold
+                out["score_threshold"] = thr
         out["val_images"] = len(self.image_ids)
         out["val_detections"] = len(records)
         out["val_time_s"] = time.time() - t0
@@ -130,7 +145,7 @@ class SceneSubset:
         self._exclude = frozenset(int(x) for x in exclude)
         missing = sorted(self._exclude - set(split.scene_ids))
         if missing:
-            raise ConfigError(f"data.val.scenes: scenes {missing} are not in {split.path}")
+            raise ConfigError(f"data.val.scenes: scenes {missing} are not in {split.path}{scenes_hint(split)}")
         if not self.image_ids:
             raise ConfigError(
                 f"data.val.scenes: holding out {sorted(self._exclude)} leaves {split.path} empty"
