@@ -38,7 +38,9 @@ def _f1_brute(records, counts, thr):
     kept = [r for r in records if r["score"] >= thr]
     right = 0
     for key, n in counts.items():
-        mine = sorted((r["score"] for r in kept if (r["scene_id"], r["im_id"], r["obj_id"]) == key), reverse=True)
+        mine = sorted(
+            (r["score"] for r in kept if (r["scene_id"], r["im_id"], r["obj_id"]) == key), reverse=True
+        )
         right += min(n, len(mine))
     return 2 * right / (len(kept) + sum(counts.values()))
 
@@ -48,9 +50,13 @@ def test_threshold_is_the_best_f1_cut():
     counts = {(0, i, o): int(rng.integers(1, 3)) for i in range(6) for o in (1, 2)}
     records = []
     for (s, i, o), n in counts.items():  # the present objects score high, duplicates and absent ones low
-        records += [{"scene_id": s, "im_id": i, "obj_id": o, "score": float(rng.uniform(0.4, 0.9))} for _ in range(n)]
+        records += [
+            {"scene_id": s, "im_id": i, "obj_id": o, "score": float(rng.uniform(0.4, 0.9))} for _ in range(n)
+        ]
         records += [{"scene_id": s, "im_id": i, "obj_id": o, "score": float(rng.uniform(0.0, 0.5))}]
-    records += [{"scene_id": 0, "im_id": i, "obj_id": 3, "score": float(rng.uniform(0, 0.6))} for i in range(6)]
+    records += [
+        {"scene_id": 0, "im_id": i, "obj_id": 3, "score": float(rng.uniform(0, 0.6))} for i in range(6)
+    ]
     thr = choose_score_threshold(records, counts)
     best = max(_f1_brute(records, counts, r["score"]) for r in records)
     assert _f1_brute(records, counts, thr) == pytest.approx(best)
@@ -117,7 +123,10 @@ def test_checkpoint_threshold_from_validation_and_cli_raw_topk(tmp_path, capsys)
                      "device": "cpu"},
     }  # fmt: skip
     (tmp_path / "c.yaml").write_text(yaml.safe_dump(cfg))
-    assert main(["train", "--config", str(tmp_path / "c.yaml"), "--out", str(tmp_path / "run"), "--no-progress"]) == 0
+    assert (
+        main(["train", "--config", str(tmp_path / "c.yaml"), "--out", str(tmp_path / "run"), "--no-progress"])
+        == 0
+    )
     ck = torch.load(tmp_path / "run" / "latest.pt", weights_only=True)
     thr = ck["metrics"]["score_threshold"]
     assert 0.0 <= thr <= 1.0

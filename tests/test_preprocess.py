@@ -179,11 +179,15 @@ def test_visible_mask_cache_is_exact(split) -> None:
 def test_cli_preprocess_and_viz_labels(split, tmp_path, capsys) -> None:
     root = str(split.dataset.root)
     assert (
-        main(["preprocess", "--dataset-root", root, "--split", split.name, "--workers", "2", "--no-progress"])
+        main(["preprocess", "--dataset-root", root, "--split", split.name, "--workers", "2", "--no-progress",
+              "--json", "--force"])
         == 0
     )
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["scenes_done"] == 2 and out["images"] == 4
+    assert main(["preprocess", "--dataset-root", root, "--split", split.name, "--no-progress"]) == 0
+    line = capsys.readouterr().out.strip().splitlines()[-1]  # a sentence, not raw JSON
+    assert line.startswith("sempose preprocess: 0 images of 0 scenes") and "2 scenes already cached" in line
     png = tmp_path / "labels.png"
     assert (
         main(

@@ -2,8 +2,8 @@
 
 Examples::
 
-    sempose export --checkpoint runs/demo/train/best.pt --out model.onnx        # network + post-processing
-    sempose export --checkpoint best.pt --out raw.onnx --postprocess none       # raw head tensors, any batch
+    sempose export --checkpoint runs/demo/train/latest.pt --out model.onnx      # network + post-processing
+    sempose export --checkpoint runs/synth/best.pt --out raw.onnx --postprocess none   # raw heads, any batch
 
 With ``--verify`` the exported model is run with onnxruntime on a random image and compared with
 the PyTorch network (maximum absolute difference printed).

@@ -34,7 +34,6 @@ from sempose.commands._args import (
 from sempose.errors import InvalidInputError
 
 
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--checkpoint", required=True, type=Path, help="latest.pt / best.pt from sempose train"

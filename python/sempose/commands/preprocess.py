@@ -43,6 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--force", action="store_true", help="recompute scenes whose cache is valid")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--json", action="store_true", help="print the summary as one JSON line")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -64,5 +65,12 @@ def run(args: argparse.Namespace) -> int:
     )
     rate = stats["images"] / stats["seconds"] if stats["seconds"] > 0 and stats["images"] else 0.0
     stats["images_per_s"] = round(rate, 2)
-    print(json.dumps(stats))
+    if args.json:
+        print(json.dumps(stats))
+    else:
+        print(
+            f"sempose preprocess: {stats['images']} images of {stats['scenes_done']} scenes in "
+            f"{stats['seconds']:.1f} s ({rate:.1f} images/s), {stats['scenes_skipped']} scenes already "
+            f"cached; cache {stats['cache_dir']}"
+        )
     return 0

@@ -23,9 +23,12 @@ writes into ``out_dir``:
   number of images in the batch, identical on every row of an image;
 - ``json/{scene_id:06d}_{im_id:06d}.json`` (or ``json/<image stem>.json``, with images from
   :func:`glob_items`; ``<stem>_<im_id:06d>`` for stems that repeat): the detections;
-- ``overlays/...png``: the image with, per detection, the projected model points (when the models
-  are known) or the projected 3D bounding box from ``models_info.json``, and the 2D box, coloured
-  per object id (as the paper's qualitative figure).
+- ``overlays/...png``: the image drawn as the report's overlays: per detection the contour of the
+  projected model (when the models are known) or the projected 3D bounding box from
+  ``models_info.json``, and the 2D box, coloured per object id, with labels and a legend.
+
+The detections are the final ones (:mod:`sempose.predict.final`: a score threshold chosen on
+validation, at most a few per object); ``raw=True`` / ``--raw-topk`` gives the network's top-k.
 """
 
 from sempose.predict.overlays import box_corners, draw_overlay, object_color, overlay_selection, project
@@ -38,6 +41,7 @@ from sempose.predict.pipeline import (
     run_prediction,
     split_items,
 )
+from sempose.predict.final import choose_score_threshold, final_detections
 from sempose.predict.predictor import Detection, SEMPose
 
 __all__ = [
@@ -45,7 +49,9 @@ __all__ = [
     "ImageItem",
     "SEMPose",
     "box_corners",
+    "choose_score_threshold",
     "draw_overlay",
+    "final_detections",
     "glob_items",
     "load_camera_json",
     "object_color",

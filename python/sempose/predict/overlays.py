@@ -79,7 +79,9 @@ def _legend(width: int, entries: Sequence[tuple[tuple[int, int, int], str]], sca
     font = cv2.FONT_HERSHEY_SIMPLEX
     thick = 1 if scale < 0.7 else 2
     items = list(entries) + [(None, "contour / 3D box: estimated pose, thin box: 2D detection")]
-    widths = [(36 if c is not None else 0) + cv2.getTextSize(t, font, scale, thick)[0][0] + 22 for c, t in items]
+    widths = [
+        (36 if c is not None else 0) + cv2.getTextSize(t, font, scale, thick)[0][0] + 22 for c, t in items
+    ]
     (_, th), base = cv2.getTextSize("Ag", font, scale, thick)
     row_h = th + base + 14
     rows: list[list[int]] = [[]]

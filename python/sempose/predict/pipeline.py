@@ -143,13 +143,15 @@ def run_prediction(
     csv_name: str | None,
     batch_size: int = 8,
     overlays: bool = True,
-    model_points: Mapping[int, F64] | None = None,
+    model_points: Mapping[int, Any] | None = None,
     models_info: Mapping[int, Mapping[str, Any]] | None = None,
     progress: bool = True,
     raw: bool = False,
 ) -> dict[str, Any]:
-    """Predicts ``items`` (final detections, or with ``raw`` the top-k candidates) and writes the CSV (when ``csv_name``), JSONs and overlays (see the module
-    docstring). Returns ``{"csv": path | None, "images": n, "detections": n, "mean_time_s": t}``."""
+    """Predicts ``items`` (final detections, or with ``raw`` the top-k candidates) and writes the
+    CSV (when ``csv_name``), JSONs and overlays (see the module docstring). ``model_points``:
+    per obj_id a :class:`sempose.overlay.Model` or model points, for the overlays' contours.
+    Returns ``{"csv": path | None, "images": n, "detections": n, "mean_time_s": t}``."""
     out = Path(out_dir)
     (out / "json").mkdir(parents=True, exist_ok=True)
     if overlays:

@@ -145,7 +145,9 @@ class SceneSubset:
         self._exclude = frozenset(int(x) for x in exclude)
         missing = sorted(self._exclude - set(split.scene_ids))
         if missing:
-            raise ConfigError(f"data.val.scenes: scenes {missing} are not in {split.path}{scenes_hint(split)}")
+            raise ConfigError(
+                f"data.val.scenes: scenes {missing} are not in {split.path}{scenes_hint(split)}"
+            )
         if not self.image_ids:
             raise ConfigError(
                 f"data.val.scenes: holding out {sorted(self._exclude)} leaves {split.path} empty"
