@@ -31,6 +31,7 @@ The detections are the final ones (:mod:`sempose.predict.final`: a score thresho
 validation, at most a few per object); ``raw=True`` / ``--raw-topk`` gives the network's top-k.
 """
 
+from sempose.predict.final import choose_score_threshold, final_detections
 from sempose.predict.overlays import box_corners, draw_overlay, object_color, overlay_selection, project
 from sempose.predict.pipeline import (
     ImageItem,
@@ -41,7 +42,6 @@ from sempose.predict.pipeline import (
     run_prediction,
     split_items,
 )
-from sempose.predict.final import choose_score_threshold, final_detections
 from sempose.predict.predictor import Detection, SEMPose
 
 __all__ = [
