@@ -60,7 +60,9 @@ def test_demo_writes_report_with_table(demo_run):
     assert res.metrics["split"] == "test"
     # report images: relative links that exist; HTML embeds them
     links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
-    assert {"eval/curve_add.png", "training.png", "overlays.png"} <= set(links)
+    assert {"eval/curve_add.png", "eval/curve_mssd_mspd.png", "training.png", "overlays.png"} <= set(links)
+    for fact in ("sempose", "git commit", "torch", "date"):  # what made the report
+        assert f"| {fact} |" in md and f"<th>{fact}</th>" in html
     assert all((out / link).is_file() for link in links)
     # the overlay grid of the markdown is shown as separate tiles in the HTML (GT + estimates)
     tiles = sorted((out / "report_overlays").glob("*.png"))

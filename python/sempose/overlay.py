@@ -5,13 +5,15 @@ For an image with ground truth (a BOP split and a results CSV), :func:`draw_eval
 - every target GT instance as a thin white contour of its projected model,
 - the **scored** estimates only (per image and object the top ``inst_count`` by score, as the
   evaluator keeps them; ``all_estimates=True`` draws every estimate of a target object), each as
-  a contour coloured **green** when its ADD(-S) error (ADD-S for symmetric objects) to the GT it
-  is matched to is below ``0.1 × diameter`` and **red** otherwise (the evaluator's matching,
-  :func:`sempose.evaluation.matching.greedy_match`: by descending score to the unmatched GT
-  with the lowest error),
+  a contour, **solid green** when its ADD(-S) error (ADD-S for symmetric objects) to the GT it
+  is matched to is below ``0.1 × diameter`` and **dashed red** otherwise (the evaluator's
+  matching, :func:`sempose.evaluation.matching.greedy_match`: by descending score to the
+  unmatched GT with the lowest error); solid against dashed is the cue that needs no colour,
 - a label per estimate: object name (``models_info`` ``name``, else ``obj <id>``), score and the
-  error in diameters (``0.07d``), in white on a dark box with a coloured edge; a target GT without
-  any estimate is labelled ``missed``,
+  comparison that decided the colour (``0.07d < 0.1d``, ``0.10d >= 0.1d``; :func:`error_text`
+  shows as many digits as it takes for the printed number to be on the side of 0.1 d that the
+  error is), in white on a dark box with a coloured edge; a target GT without any estimate is
+  labelled ``missed``,
 - a legend strip below the image.
 
 Small images are drawn at an integer upscale (at least :data:`MIN_WIDTH` px wide) so that the
@@ -54,7 +56,10 @@ __all__ = [
     "Estimate",
     "Model",
     "draw_evaluated",
+    "draw_dashed_contours",
     "draw_label",
+    "error_text",
+    "is_right",
     "match_estimates",
     "object_name",
     "scored_estimates",
@@ -225,6 +230,56 @@ def match_estimates(
     return out
 
 
+def is_right(error: float, diameter: float, fraction: float = CORRECT_FRACTION) -> bool:
+    """The overlays' "right": ``error / diameter < fraction`` (ADD(-S) error and diameter in mm)."""
+    return diameter > 0 and error / diameter < fraction
+
+
+def error_text(error: float, diameter: float, fraction: float = CORRECT_FRACTION) -> str:
+    """``"<error/diameter>d < 0.1d"`` when :func:`is_right` (the overlays' green),
+    else ``"... >= 0.1d"``, with the fewest digits (at least 2) that keep the printed number on
+    the side of the threshold the error is on: ``0.09996d < 0.1d``, never ``0.10d < 0.1d``."""
+    if not math.isfinite(error) or diameter <= 0:
+        return "no GT"
+    ratio = error / diameter
+    ok = ratio < fraction  # the colour's rule (is_right)
+    for digits in range(2, 21):  # 20 decimals reproduce any ratio near 0.1 exactly
+        text = f"{ratio:.{digits}f}"
+        if (float(text) < fraction) == ok:
+            break
+    return f"{text}d {'<' if ok else '>='} {fraction:g}d"
+
+
+def draw_dashed_contours(
+    image: np.ndarray,
+    contours: Sequence[npt.NDArray[np.int32]],
+    color: tuple[int, int, int],
+    thickness: int,
+    dash: int | None = None,
+    gap: int | None = None,
+) -> None:
+    """Draws closed ``contours`` (OpenCV format) as dashes of ``dash`` px every ``dash + gap`` px
+    of arc length (in place); default 3 and 3.5 line widths (the round caps of a thick line
+    take half a width off each gap)."""
+    dash = dash if dash is not None else 3 * thickness
+    gap = gap if gap is not None else max(3, round(3.5 * thickness))
+    period = dash + gap
+    for c in contours:
+        pts = np.asarray(c, np.float64).reshape(-1, 2)
+        if len(pts) < 2:
+            continue
+        pts = np.concatenate([pts, pts[:1]])
+        seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        total = float(seg.sum())
+        if total <= 0:
+            continue
+        cum = np.r_[0.0, np.cumsum(seg)]
+        for start in np.arange(0.0, total, period):
+            ts = np.linspace(start, min(start + dash, total), max(2, int(dash / 2) + 1))
+            xy = np.stack([np.interp(ts, cum, pts[:, 0]), np.interp(ts, cum, pts[:, 1])], axis=1)
+            cv2.polylines(image, [np.round(xy).astype(np.int32)], False, color, thickness, cv2.LINE_AA)
+
+
 def upscale_factor(w: int) -> int:
     """The integer upscale at which an image ``w`` px wide is drawn (at least :data:`MIN_WIDTH`)."""
     return max(1, math.ceil(MIN_WIDTH / max(w, 1)))
@@ -234,22 +289,25 @@ def _legend(width: int, scale: float) -> np.ndarray:
     font = cv2.FONT_HERSHEY_SIMPLEX
     thick = 1 if scale < 0.7 else 2
     items = [
-        (GT_COLOR, "ground truth"),
-        (CORRECT_COLOR, f"right: ADD(-S) < {CORRECT_FRACTION:g} d"),
-        (WRONG_COLOR, "wrong"),
+        (GT_COLOR, "ground truth", False),
+        (CORRECT_COLOR, f"right (solid): ADD(-S) < {CORRECT_FRACTION:g} d", False),
+        (WRONG_COLOR, f"wrong (dashed): >= {CORRECT_FRACTION:g} d", True),
     ]
-    total = sum(36 + cv2.getTextSize(t, font, scale, thick)[0][0] + 22 for _, t in items)
-    if total > width - 8:  # fit the strip
-        scale *= (width - 8) / total
+    def total() -> int:
+        return sum(36 + cv2.getTextSize(t, font, scale, thick)[0][0] + 22 for _, t, _ in items)
+
+    while total() > width - 8 and scale > 0.3:  # fit the strip (the line samples do not shrink)
+        scale *= 0.92
         thick = 1
     (_, th), base = cv2.getTextSize("Ag", font, scale, thick)
     hh = th + base + 14
     strip = np.full((hh, width, 3), 235, np.uint8)
     x = 8
-    for color, text in items:
+    for color, text, dashed in items:
         y = hh // 2
-        cv2.line(strip, (x, y), (x + 28, y), (60, 60, 60), 5, cv2.LINE_AA)
-        cv2.line(strip, (x, y), (x + 28, y), color, 3, cv2.LINE_AA)
+        for a, b in [(0, 8), (13, 21), (26, 28)] if dashed else [(0, 28)]:
+            cv2.line(strip, (x + a, y), (x + b, y), (60, 60, 60), 5, cv2.LINE_AA)
+            cv2.line(strip, (x + a, y), (x + b, y), color, 3, cv2.LINE_AA)
         (tw, _), _ = cv2.getTextSize(text, font, scale, thick)
         cv2.putText(strip, text, (x + 36, y + th // 2), font, scale, (20, 20, 20), thick, cv2.LINE_AA)
         x += 36 + tw + 22
@@ -292,12 +350,16 @@ def draw_evaluated(
         m = models.get(e.obj_id)
         if m is None:
             continue
-        ok = j >= 0 and err < CORRECT_FRACTION * m.diameter
+        ok = j >= 0 and is_right(err, m.diameter)
         color = CORRECT_COLOR if ok else WRONG_COLOR
         cs = silhouette_contours(m, e.R, e.t, Ks, shape)
-        cv2.drawContours(img, cs, -1, (0, 0, 0), lw + 2, cv2.LINE_AA)  # dark rim: not the scene's colours
-        cv2.drawContours(img, cs, -1, color, lw, cv2.LINE_AA)
-        frac = f"{err / m.diameter:.2f}d" if math.isfinite(err) else "no GT"
+        if ok:
+            cv2.drawContours(img, cs, -1, (0, 0, 0), lw + 2, cv2.LINE_AA)  # dark rim: not the scene's colours
+            cv2.drawContours(img, cs, -1, color, lw, cv2.LINE_AA)
+        else:  # dashed: right and wrong differ without colour
+            draw_dashed_contours(img, cs, (0, 0, 0), lw + 2)
+            draw_dashed_contours(img, cs, color, lw)
+        frac = error_text(err, m.diameter) if j >= 0 else "no GT"
         if cs:
             pts = np.concatenate(cs).reshape(-1, 2)
             anchor = (int(pts[:, 0].min()), int(pts[:, 1].min()) - 2)

@@ -185,11 +185,45 @@ def reference_table(
     return header, rows
 
 
+def software_facts() -> dict[str, str]:
+    """What made the report: ``sempose`` (version), ``git commit`` (``git describe --always
+    --dirty`` of the checkout the package runs from; "not a git checkout" for an installed
+    wheel), ``torch`` (version, CUDA build) and ``date`` (UTC)."""
+    import datetime
+    import subprocess
+
+    import torch
+
+    import sempose
+
+    commit = "not a git checkout"
+    try:
+        r = subprocess.run(
+            ["git", "describe", "--always", "--dirty", "--abbrev=12"],
+            cwd=Path(sempose.__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
+        if r.returncode == 0 and r.stdout.strip():
+            commit = r.stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        pass
+    cuda = torch.version.cuda
+    return {
+        "sempose": str(sempose.__version__),
+        "git commit": commit,
+        "torch": f"{torch.__version__}" + (f" (CUDA {cuda})" if cuda else " (CPU build)"),
+        "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+    }
+
+
 def machine_facts(device: str | None = None) -> dict[str, str]:
     """What the run ran on: ``CPU`` (model name from /proc/cpuinfo or the platform), ``CPU
     threads`` (logical CPUs this process may use), ``native bf16``
     (AMX or AVX512-BF16, as the trainer probes it: the demo trains in bf16 there, else in fp32)
-    and ``device`` (the CUDA device name when one is used, else ``CPU``)."""
+    and ``device`` (the CUDA device name when one is used, else ``CPU``), then
+    :func:`software_facts`."""
     try:
         n_cpu = len(os.sched_getaffinity(0))
     except (AttributeError, OSError):
@@ -211,6 +245,7 @@ def machine_facts(device: str | None = None) -> dict[str, str]:
 
         device = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "CPU"
     facts["device"] = device or "CPU"
+    facts.update(software_facts())
     return facts
 
 
@@ -329,7 +364,8 @@ def overlay_grid(
     labels: Sequence[str] | None = None,
 ) -> Path | None:
     """Tiles image files into one PNG grid (``cols`` per row, each resized to ``cell_width``
-    keeping its aspect; white gaps; optional caption per tile). None when ``images`` is empty."""
+    keeping its aspect; white gaps; optional caption per tile, in a band above the tile so that
+    it covers nothing of it, e.g. the overlays' legend strip). None when ``images`` is empty."""
     import cv2
 
     if cols < 1 or cell_width < 8:
@@ -343,12 +379,12 @@ def overlay_grid(
             raise InvalidInputError(f"overlay_grid: cannot read image {p}")
         h, w = img.shape[:2]
         img = cv2.resize(img, (cell_width, max(1, round(h * cell_width / w))), interpolation=cv2.INTER_AREA)
-        if labels is not None and i < len(labels):
-            text, font = str(labels[i]), cv2.FONT_HERSHEY_SIMPLEX
-            (tw, th), _ = cv2.getTextSize(text, font, 0.4, 1)
-            hh = img.shape[0]
-            cv2.rectangle(img, (0, hh - th - 6), (tw + 6, hh), (0, 0, 0), -1)
-            cv2.putText(img, text, (3, hh - 4), font, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
+        if labels is not None:
+            text, font = (str(labels[i]) if i < len(labels) else ""), cv2.FONT_HERSHEY_SIMPLEX
+            (_, th), base = cv2.getTextSize("Ag", font, 0.45, 1)
+            band = np.full((th + base + 8, cell_width, 3), 255, np.uint8)
+            cv2.putText(band, text, (3, th + 4), font, 0.45, (20, 20, 20), 1, cv2.LINE_AA)
+            img = np.concatenate([band, img], axis=0)
         tiles.append(img)
     if not tiles:
         return None
@@ -420,8 +456,8 @@ def _sym_note(metrics: Mapping[str, Any]) -> str:
 
 OVERLAY_CAPTION = (
     "Held-out test images: ground truth (white contour of the projected model) and the scored "
-    "estimates (the top inst_count per object, as evaluated), green when ADD(-S) < 0.1 d, red "
-    "otherwise; label: name, score, ADD(-S) error in diameters."
+    "estimates (the top inst_count per object, as evaluated), solid green when ADD(-S) < 0.1 d, "
+    "dashed red otherwise; label: name, score and the ADD(-S) error in diameters against 0.1 d."
 )
 
 
@@ -678,6 +714,7 @@ __all__ = [
     "render_html",
     "render_markdown",
     "results_table",
+    "software_facts",
     "target_checks",
     "text_table",
     "write_report",

@@ -146,6 +146,8 @@ def write_demo_report(
         "Accuracy–threshold curves, all test targets (ADD-S and ADD(-S))": out / "eval" / "curve_add.png",
         "ADD(-S) accuracy–threshold per object": out / "eval" / "curve_add_or_adds_per_object.png",
     }
+    if (out / "eval" / "curve_mssd_mspd.png").is_file():  # evaluations before the curve have none
+        figures["BOP recall against the MSSD and MSPD thresholds"] = out / "eval" / "curve_mssd_mspd.png"
     intro = (
         "SEMPose trained from scratch on the embedded synthetic dataset and evaluated on its held-out "
         "test split (BOP protocol; the test images come from a random stream disjoint from training)."
