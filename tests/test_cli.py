@@ -371,10 +371,19 @@ def test_dataset_root_and_object_ids_name_the_same_concept_everywhere() -> None:
                 assert a.type is not None and a.type("3") == 3, command
 
 
-def test_predict_default_score_threshold_is_documented_0_1(capsys) -> None:
+def test_predict_default_score_threshold_is_documented(capsys) -> None:
+    import sempose.commands.predict as cmd
+    from sempose.predict.final import DEFAULT_MAX_PER_OBJECT, DEFAULT_SCORE_THRESHOLD
+
+    assert cmd.DEFAULT_SCORE_THRESHOLD == DEFAULT_SCORE_THRESHOLD
+    assert cmd.DEFAULT_MAX_PER_OBJECT == DEFAULT_MAX_PER_OBJECT
     args = _parser("predict").parse_args(["--checkpoint", "x", "--out", "o"])
-    assert args.score_threshold == 0.1
-    assert "(default: 0.1)" in " ".join(_help(["predict"], capsys).split())
+    assert args.score_threshold is None and not args.raw_topk
+    assert args.max_per_object == DEFAULT_MAX_PER_OBJECT
+    text = " ".join(_help(["predict"], capsys).split())
+    want = f"the threshold chosen on validation, stored in the checkpoint, else {DEFAULT_SCORE_THRESHOLD:g})"
+    assert f"(default: {want}" in text
+    assert f"(default: {DEFAULT_MAX_PER_OBJECT})" in text
 
 
 @pytest.mark.parametrize("command", list(COMMANDS))

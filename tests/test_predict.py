@@ -215,7 +215,7 @@ def test_gt_detections_written_by_predict_score_full_recall(trained, tmp_path) -
         device = torch.device("cpu")
         calls: list = []
 
-        def predict_batch(self, images, Ks, raw=False):
+        def predict_batch(self, images, Ks):
             key = self.calls.pop(0)
             return [[Detection(g["obj_id"], 1.0, np.zeros(4), g["R"], g["t"]) for g in gt[k]] for k in key]
 

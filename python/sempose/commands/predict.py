@@ -13,7 +13,7 @@ Outputs are described in :mod:`sempose.predict`. With ``--images``, the CSV uses
 
 The outputs hold the final detections: scored at least the threshold chosen on validation
 (stored in the checkpoint; 0.1 when it has none, ``--score-threshold`` to override), per object
-and image at most ``--max-per-object`` (3). ``--raw-topk`` writes the network's top-k candidates
+and image at most ``--max-per-object`` (default: 3). ``--raw-topk`` writes the network's top-k candidates
 instead (up to 100 per image; the evaluator scores the top ``inst_count`` per object either way).
 """
 
@@ -32,6 +32,11 @@ from sempose.commands._args import (
     unit_float,
 )
 from sempose.errors import InvalidInputError
+
+#: sempose.predict.final's defaults, repeated so that ``--help`` imports no torch (tests/test_cli.py
+#: checks that they agree)
+DEFAULT_SCORE_THRESHOLD = 0.1
+DEFAULT_MAX_PER_OBJECT = 3
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -58,10 +63,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=unit_float,
         default=None,
         help="final detections score at least this (default: the threshold chosen on validation, "
-        "stored in the checkpoint, else 0.1); with --raw-topk it filters the candidates",
+        f"stored in the checkpoint, else {DEFAULT_SCORE_THRESHOLD:g}); with --raw-topk it filters the "
+        "candidates",
     )
     parser.add_argument(
-        "--max-per-object", type=positive_int, default=3, help="final detections per object and image"
+        "--max-per-object",
+        type=positive_int,
+        default=DEFAULT_MAX_PER_OBJECT,
+        help="final detections per object and image",
     )
     parser.add_argument(
         "--raw-topk",

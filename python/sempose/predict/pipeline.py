@@ -87,7 +87,9 @@ def predict_items(
         for chunk in _batched(items, max(1, batch_size)):
             t0 = time.perf_counter()
             loaded = [it.load() for it in chunk]
-            dets = net.predict_batch([a for a, _ in loaded], [k for _, k in loaded], raw)
+            images, Ks = [a for a, _ in loaded], [k for _, k in loaded]
+            # raw passed only when asked: predictors written against predict_batch(images, Ks) still fit
+            dets = net.predict_batch(images, Ks, raw=True) if raw else net.predict_batch(images, Ks)
             if net.device.type == "cuda":
                 torch.cuda.synchronize(net.device)
             per_image = (time.perf_counter() - t0) / len(chunk)
