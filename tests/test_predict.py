@@ -99,6 +99,7 @@ def test_predict_eval_round_trip(trained, tmp_path) -> None:
             "2",
             "--score-threshold",
             "0",  # an untrained net scores below the default 0.1
+            "--raw-topk",  # every candidate: max_detections (4) per image
             "--no-progress",
         ]
     )
@@ -145,9 +146,9 @@ def test_api_is_consistent_under_resize(trained) -> None:
     key = split.image_ids[0]
     img = cv2.resize(split.rgb(*key), (64, 48), interpolation=cv2.INTER_AREA)  # the network input size
     K = scale_intrinsics(split.camera(*key)["K"], 0.4)
-    small = net.predict(img, K)
+    small = net.predict(img, K, raw=True)  # the candidates: an untrained net scores below 0.1
     big_img = cv2.resize(img, (128, 96), interpolation=cv2.INTER_NEAREST)  # area-downscales back exactly
-    big = net.predict(big_img, scale_intrinsics(K, 2.0))
+    big = net.predict(big_img, scale_intrinsics(K, 2.0), raw=True)
     assert len(small) == len(big) == 4
     for a, b in zip(small, big, strict=True):
         assert a.obj_id == b.obj_id and a.score == pytest.approx(b.score, abs=1e-5)
