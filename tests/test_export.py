@@ -127,8 +127,14 @@ def test_onnx_predictor_matches_torch_predictor(model, full_onnx):
     rng = np.random.default_rng(0)
     image = rng.integers(0, 256, (150, 200, 3), dtype=np.uint8)  # not the network size: resized
     K = np.array([[260.0, 0, 101.0], [0, 262.0, 74.0], [0, 0, 1]])
-    ref = Predictor(model, device="cpu").predict(image, K)
-    got = OnnxSEMPose(full_onnx).predict(image, K)
+    torch_net, onnx_net = Predictor(model, device="cpu", score_threshold=0.0), OnnxSEMPose(full_onnx)
+    onnx_net.score_threshold = 0.0  # an untrained network scores below the default threshold
+    # the final detections agree (the same threshold and cap on both sides) ...
+    fin_t, fin_o = torch_net.predict(image, K), onnx_net.predict(image, K)
+    assert [d.obj_id for d in fin_o] == [d.obj_id for d in fin_t] and fin_t
+    # ... and so do the candidates they come from
+    ref = torch_net.predict(image, K, raw=True)
+    got = onnx_net.predict(image, K, raw=True)
     assert len(got) == len(ref) > 0
     for g, r in zip(got, ref, strict=True):
         assert g.obj_id == r.obj_id

@@ -148,6 +148,7 @@ def export_onnx(
     postprocess: str = "full",
     opset: int = OPSET,
     check: bool = True,
+    score_threshold: float | None = None,
 ) -> Path:
     """Exports a :class:`sempose.model.SEMPoseNet` to ONNX (atomic write); returns the path.
 
@@ -158,6 +159,8 @@ def export_onnx(
             only, dynamic batch); see the module docstring for inputs and outputs.
         opset: ONNX opset (>= 11 for ``NonMaxSuppression``).
         check: run :func:`onnx.checker.check_model` on the result.
+        score_threshold: the final detections' threshold chosen on validation (metadata
+            ``sempose.score_threshold``, read by :class:`OnnxSEMPose`); None: not stored.
     """
     import onnx
 
@@ -211,6 +214,8 @@ def export_onnx(
         "sempose.postprocess": postprocess,
         "sempose.model_config": json.dumps(cfg.to_dict()),
     }
+    if score_threshold is not None:
+        meta["sempose.score_threshold"] = repr(float(score_threshold))
     onnx.helper.set_model_props(proto, meta)
     proto.producer_name = "sempose"
     if check:
@@ -226,6 +231,8 @@ def export_checkpoint(
     from sempose.predict import SEMPose as Predictor
 
     net = Predictor.from_checkpoint(Path(checkpoint), device="cpu")
+    if net.threshold_source == "validation":
+        kwargs.setdefault("score_threshold", net.score_threshold)
     return export_onnx(net.model, out, postprocess=postprocess, **kwargs)
 
 
@@ -234,7 +241,10 @@ class OnnxSEMPose:
 
     ``predict(image, K)`` takes an RGB ``(H, W, 3)`` uint8 image of any size and its intrinsics
     ``K (3, 3)`` px, resizes to the model input (K follows), and returns
-    :class:`sempose.predict.Detection` objects with boxes in the original image (R, t unchanged).
+    :class:`sempose.predict.Detection` objects with boxes in the original image (R, t unchanged):
+    the final detections as :meth:`sempose.predict.SEMPose.predict` returns them (the threshold
+    of ``sempose.score_threshold`` when the export has one), or with ``raw=True`` the graph's
+    top-k candidates.
     """
 
     def __init__(self, path: str | os.PathLike[str], providers: Sequence[str] | None = None) -> None:
@@ -252,11 +262,16 @@ class OnnxSEMPose:
             )
         self.objects = json.loads(meta["sempose.objects"])
         self.width, self.height = json.loads(meta["sempose.input_size"])
+        from sempose.predict.final import DEFAULT_MAX_PER_OBJECT, DEFAULT_SCORE_THRESHOLD
 
-    def predict(self, image: np.ndarray, K: Any) -> list[Any]:
+        self.score_threshold = float(meta.get("sempose.score_threshold", DEFAULT_SCORE_THRESHOLD))
+        self.max_per_object = DEFAULT_MAX_PER_OBJECT
+
+    def predict(self, image: np.ndarray, K: Any, raw: bool = False) -> list[Any]:
         import cv2
 
         from sempose.geometry import scale_intrinsics
+        from sempose.predict.final import final_detections
         from sempose.predict.predictor import Detection, check_image, check_K
 
         image = check_image(image)
@@ -276,12 +291,13 @@ class OnnxSEMPose:
         b = boxes.astype(np.float64)
         b[:, 0::2] = ((b[:, 0::2] - 0.5 - k_in[0, 2]) * sx + K[0, 2] + 0.5).clip(0, w)
         b[:, 1::2] = ((b[:, 1::2] - 0.5 - k_in[1, 2]) * sy + K[1, 2] + 0.5).clip(0, h)
-        return [
+        dets = [
             Detection(
                 int(obj_ids[i]), float(scores[i]), b[i], R[i].astype(np.float64), t[i].astype(np.float64)
             )
             for i in range(len(scores))
         ]
+        return dets if raw else final_detections(dets, self.score_threshold, self.max_per_object)
 
 
 __all__ = [
