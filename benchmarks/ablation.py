@@ -425,7 +425,7 @@ def worker(spec_path: Path) -> int:
     ids = split.image_ids
     net = SEMPose.from_checkpoint(tdir / "latest.pt", device="cpu", score_threshold=0.01)
     records = []
-    for it, _rgb, _K, dets, dt in predict_items(net, split_items(split, ids), 8, progress=False):
+    for it, _rgb, _K, dets, dt in predict_items(net, split_items(split, ids), 8, progress=False, raw=True):
         records += [
             {"scene_id": it.scene_id, "im_id": it.im_id, "obj_id": d.obj_id, "score": d.score,
              "R": d.R, "t": d.t, "time": dt}

@@ -150,7 +150,7 @@ def translation_errors(
     ids = split.image_ids[:max_images] if max_images else split.image_ids
     net = SEMPose.from_checkpoint(checkpoint, device="cpu", score_threshold=0.01)
     err: list[tuple[float, float, float, float]] = []
-    for it, _rgb, K, dets, _dt in predict_items(net, split_items(split, ids), 8, progress=False):
+    for it, _rgb, K, dets, _dt in predict_items(net, split_items(split, ids), 8, progress=False, raw=True):
         for g in split.gts(it.scene_id, it.im_id):
             if float(g.get("visib_fract", 1.0)) < 0.1:
                 continue
