@@ -10,7 +10,7 @@ import math
 import shutil
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -194,21 +194,10 @@ def train(
     return {**plan, "reused": False}
 
 
-def _model_points(ds: Any, obj_ids: Sequence[int], n: int = 1500) -> dict[int, Any]:
-    import numpy as np
-
-    rng = np.random.default_rng(0)
-    pts = {}
-    for oid in obj_ids:
-        if ds.model_path(oid).is_file():
-            p = ds.model_points(oid)
-            pts[oid] = p[rng.choice(len(p), n, replace=False)] if len(p) > n else p
-    return pts
-
-
 def predict(cfg: DemoConfig, root: Path, out: Path, checkpoint: Path) -> dict[str, Any]:
     """Stage 4: the checkpoint on the whole test split (skipped when the CSV is newer)."""
     from sempose.data.bop import BopDataset
+    from sempose.overlay import load_models
     from sempose.predict import SEMPose, run_prediction, split_items
 
     pdir = out / "predict"
@@ -226,7 +215,7 @@ def predict(cfg: DemoConfig, root: Path, out: Path, checkpoint: Path) -> dict[st
         csv.name,
         batch_size=8,
         overlays=True,
-        model_points=_model_points(ds, net.objects),
+        model_points=load_models(ds, [o for o in net.objects if ds.model_path(o).is_file()], []),
         models_info=ds.models_info,
         progress=cfg.progress,
         raw=True,  # the evaluated CSV keeps every candidate, as BOP results do
