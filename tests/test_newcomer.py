@@ -69,7 +69,7 @@ def test_missing_checkpoint_is_the_documented_error(tmp_path):
 
 
 def test_validation_scenes_missing_from_a_small_dataset_say_what_to_set(tmp_path, capsys):
-    from bop_fixtures import make_dataset
+    from support.bop_data import make_dataset
 
     root = make_dataset(tmp_path / "ds", split="train_pbr").root  # scenes 1 and 2
     cfg = REPO / "configs" / "synth-cpu.yaml"

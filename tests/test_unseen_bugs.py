@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 import torch
 
-from train_helpers import ToyData, ToyNet, toy_collate, toy_step
+from support.toy_training import ToyData, ToyNet, toy_collate, toy_step
 
 # ---------------------------------------------------------------------------------------------
 # augmentation keeps pixels and labels together
