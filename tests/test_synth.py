@@ -13,6 +13,7 @@ from scipy.spatial.transform import Rotation
 from sempose.cli import main as cli_main
 from sempose.data.bop import BopDataset
 from sempose.synth import CameraSpec, SceneConfig, SynthConfig, generate, make_objects, models_info
+from support.synth_checks import check_images
 
 OBJECTS = make_objects()
 
@@ -99,77 +100,10 @@ def test_dataset_reads_back_and_is_consistent(dataset):
     assert sorted(ds.models_info) == list(range(1, 9))
     assert 2 in ds.models_info and "symmetries_discrete" in ds.models_info[2]
     assert "symmetries_continuous" in ds.models_info[1]
-    cam = ds.camera
-    assert (cam["width"], cam["height"]) == (320, 240)
-    fracts = []
-    truncated = 0
-    for split, n in (("train_pbr", 4), ("test", 5)):
-        sp = ds.split(split)
-        assert len(sp) == n and sp.scene_ids == [0, 1]
-        for scene_id, im_id in sp.image_ids:
-            K = sp.camera(scene_id, im_id)["K"]
-            depth = sp.depth(scene_id, im_id)
-            assert sp.rgb(scene_id, im_id).shape == (240, 320, 3)
-            gts = sp.gts(scene_id, im_id)
-            assert 1 <= len(gts) <= 10
-            union = np.zeros_like(depth, dtype=bool)
-            for g in gts:
-                m = sp.mask(scene_id, im_id, g["gt_idx"])
-                mv = sp.mask_visib(scene_id, im_id, g["gt_idx"])
-                assert not (mv & ~m).any()
-                union |= mv
-                # px_count_all counts the whole silhouette (BOP calc_gt_info): >= the part in the
-                # image, equal unless the box leaves the image
-                bx, by, bw, bh = g["bbox_obj"]
-                inside_img = bx >= 0 and by >= 0 and bx + bw < 320 and by + bh < 240
-                assert g["px_count_all"] >= m.sum() and g["px_count_visib"] == mv.sum()
-                assert (g["px_count_all"] == m.sum()) or not inside_img
-                assert g["px_count_valid"] == (m & (depth > 0)).sum()
-                assert g["visib_fract"] == pytest.approx(mv.sum() / g["px_count_all"])
-                assert g["visib_fract"] >= 0.05
-                fracts.append(g["visib_fract"])
-                ys, xs = np.nonzero(mv)
-                np.testing.assert_array_equal(
-                    g["bbox_visib"], [xs.min(), ys.min(), xs.max() - xs.min(), ys.max() - ys.min()]
-                )
-                ys, xs = np.nonzero(m)
-                if xs.min() > 0 and ys.min() > 0 and xs.max() < 319 and ys.max() < 239:  # not truncated
-                    np.testing.assert_array_equal(
-                        g["bbox_obj"], [xs.min(), ys.min(), xs.max() - xs.min(), ys.max() - ys.min()]
-                    )
-                bo, bv = g["bbox_obj"], g["bbox_visib"]
-                truncated += bool(bo[0] < 0 or bo[1] < 0 or bo[0] + bo[2] > 319 or bo[1] + bo[3] > 239)
-                assert bo[0] <= bv[0] and bo[1] <= bv[1]
-                assert bo[0] + bo[2] >= bv[0] + bv[2] and bo[1] + bo[3] >= bv[1] + bv[3]
-                # Model vertices projected with the GT pose land in the amodal mask: 1 px slack
-                # for pixel-centre sampling at the border; acute projected corners can be
-                # thinner than a pixel over a few px, so all of them within 5 px.
-                pts = ds.model_points(g["obj_id"]) @ g["R"].T + g["t"]
-                uv = pts @ K.T
-                uv = uv[:, :2] / uv[:, 2:]
-                inside = (uv[:, 0] >= 0) & (uv[:, 0] < 320) & (uv[:, 1] >= 0) & (uv[:, 1] < 240)
-                px = np.floor(uv[inside]).astype(int)
-                grown = cv2.dilate(m.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
-                assert inside.any() and grown[px[:, 1], px[:, 0]].mean() >= 0.99
-                grown = cv2.dilate(m.astype(np.uint8), np.ones((11, 11), np.uint8)) > 0
-                assert grown[px[:, 1], px[:, 0]].all()
-                # Depth of visible pixels is within the object's extent around its origin.
-                radius = np.linalg.norm(ds.model_points(g["obj_id"]), axis=1).max()
-                assert np.abs(depth[mv] - g["t"][2]).max() <= radius + 0.1
-            np.testing.assert_array_equal(union, depth > 0)  # depth only where objects are
+    for split in ("train_pbr", "test"):
+        assert ds.split(split).scene_ids == [0, 1]
+    fracts = check_images(dataset, {"train_pbr": 4, "test": 5}, 320, 240)
     assert min(fracts) < 0.9 and max(fracts) == 1.0  # occlusions happen
-    assert truncated > 0  # and truncated objects keep their full amodal box
-    targets = ds.targets()
-    test = ds.split("test")
-    want = []
-    for scene_id, im_id in test.image_ids:
-        counts: dict[int, int] = {}
-        for g in test.gts(scene_id, im_id):
-            if g["visib_fract"] >= 0.1:
-                counts[g["obj_id"]] = counts.get(g["obj_id"], 0) + 1
-        want += [(scene_id, im_id, o, c) for o, c in sorted(counts.items())]
-    got = sorted((t["scene_id"], t["im_id"], t["obj_id"], t["inst_count"]) for t in targets)
-    assert got == sorted(want) and len(got) > 0
 
 
 def test_deterministic_for_a_seed_independent_of_workers(dataset, tmp_path):
@@ -368,6 +302,7 @@ def test_spread_sets_the_std_of_the_projected_centres_around_the_cluster_centre(
         assert std == pytest.approx(spread * 320, rel=0.1)
     with pytest.raises(Exception, match="spread"):
         SceneConfig(spread=0.0).check()
+
 
 def test_cli_synth_passes_the_spread_on(tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:  # refused by argparse at parse time

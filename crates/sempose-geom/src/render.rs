@@ -22,11 +22,21 @@
 //!    pixel is shaded, with barycentrics of the 3D point on the pixel ray, so that
 //!    colour and normal interpolation are perspective-correct as well.
 //!
-//! Shading: `rgb = 255 · c · (ambient + (1 − ambient) · max(0, n · l))` with `c`
-//! the interpolated vertex colour in `[0, 1]`, `n` the interpolated vertex
-//! normal rotated to the camera frame (flipped on back faces when they are drawn)
-//! and `l` the unit direction from the surface **towards** the light, in camera
-//! coordinates.
+//! Shading: `rgb = 255 · L ⊙ (m ⊙ c · (ambient + (1 − ambient) · max(0, n · l))
+//! + s · max(0, n · h)^p)` with `c` the surface colour in `[0, 1]` (the
+//! interpolated vertex colour, or the mesh's texture sampled bilinearly at the
+//! perspective-correct interpolated UV), `n` the interpolated vertex normal rotated
+//! to the camera frame (flipped on back faces when they are drawn), `l` the unit
+//! direction from the surface **towards** the light and `h` the half vector of `l`
+//! and the direction towards the camera, all in camera coordinates; `L` is the
+//! light colour, and the instance's [`Material`] gives the tint `m`, the specular
+//! weight `s` (only where `n · l > 0`) and the exponent `p`. The defaults (white
+//! light, tint 1, `s = 0`) give plain Lambert shading.
+//!
+//! Texture lookup: `u` runs left to right and `v` bottom to top of the image (OpenGL
+//! and BOP convention); texel centres sit at `((i + 0.5) / W, 1 − (j + 0.5) / H)`;
+//! coordinates outside `[0, 1]` wrap (repeat), and samples are clamped to the edge
+//! texels inside the image.
 
 use crate::error::{check_finite, GeomError, Result};
 use crate::rotation::{check_rotation, matrix_from_row_major, RIGID_ROTATION_TOL};
@@ -45,13 +55,148 @@ pub const MAX_IMAGE_SIDE: usize = 1 << 15;
 pub const MAX_CANVAS_PIXELS: usize = 1 << 26;
 
 /// One triangle mesh: vertices in mm, faces as vertex indices, per-vertex
-/// colours in `[0, 1]` and per-vertex normals (normalised on use).
+/// colours in `[0, 1]`, per-vertex normals (normalised on use) and optionally
+/// per-vertex texture coordinates with an RGB texture that replaces the colours.
 #[derive(Debug, Clone)]
 pub struct Mesh {
     vertices: Vec<[f64; 3]>,
     faces: Vec<[u32; 3]>,
     colors: Vec<[f32; 3]>,
     normals: Vec<[f64; 3]>,
+    uvs: Vec<[f64; 2]>,
+    texture: Option<Texture>,
+    /// Never back-face culled (open, non-watertight surfaces show their inside).
+    double_sided: bool,
+}
+
+/// A row-major RGB8 image (row 0 at the top) sampled by texture coordinates, with
+/// its mip pyramid (2×2 box-filtered halvings down to 1×1).
+#[derive(Debug, Clone)]
+pub struct Texture {
+    levels: Vec<MipLevel>,
+}
+
+#[derive(Debug, Clone)]
+struct MipLevel {
+    width: usize,
+    height: usize,
+    /// RGB plus one padding byte: a texel is one 32-bit load.
+    data: Vec<[u8; 4]>,
+}
+
+impl MipLevel {
+    fn halved(&self) -> MipLevel {
+        let (w, h) = ((self.width / 2).max(1), (self.height / 2).max(1));
+        let mut data = Vec::with_capacity(w * h);
+        for y in 0..h {
+            let (y0, y1) = (
+                (2 * y).min(self.height - 1),
+                (2 * y + 1).min(self.height - 1),
+            );
+            for x in 0..w {
+                let (x0, x1) = ((2 * x).min(self.width - 1), (2 * x + 1).min(self.width - 1));
+                let mut px = [0u8; 4];
+                for (ch, o) in px.iter_mut().take(3).enumerate() {
+                    let sum: u32 = [(x0, y0), (x1, y0), (x0, y1), (x1, y1)]
+                        .iter()
+                        .map(|&(xi, yi)| self.data[yi * self.width + xi][ch] as u32)
+                        .sum();
+                    *o = ((sum + 2) / 4) as u8;
+                }
+                data.push(px);
+            }
+        }
+        MipLevel {
+            width: w,
+            height: h,
+            data,
+        }
+    }
+}
+
+impl Texture {
+    /// From `data (H·W·3)` RGB bytes, row-major with row 0 at the top of the image.
+    pub fn new(data: &[u8], width: usize, height: usize, name: &str) -> Result<Texture> {
+        if width == 0 || height == 0 || data.len() != width * height * 3 {
+            return Err(GeomError::shape(
+                name,
+                "(H, W, 3) with H, W >= 1",
+                &[height, width, data.len() / (width * height).max(1)],
+            ));
+        }
+        if width > MAX_IMAGE_SIDE || height > MAX_IMAGE_SIDE {
+            return Err(GeomError::invalid(
+                name,
+                format!("sides must be <= {MAX_IMAGE_SIDE}, got {width}x{height}"),
+            ));
+        }
+        let base = MipLevel {
+            width,
+            height,
+            data: data
+                .chunks_exact(3)
+                .map(|c| [c[0], c[1], c[2], 0])
+                .collect(),
+        };
+        let mut levels = vec![base];
+        while let Some(last) = levels.last() {
+            if last.width == 1 && last.height == 1 {
+                break;
+            }
+            let next = last.halved();
+            levels.push(next);
+        }
+        Ok(Texture { levels })
+    }
+
+    /// The mip level whose texels best match the pixels of a triangle with doubled
+    /// areas `uv_area2` (texture coordinates) and `screen_area2` (px²): level 0 when
+    /// the texture is magnified, else the one nearest to one texel per pixel.
+    #[inline]
+    fn level_for(&self, uv_area2: f64, screen_area2: f64) -> usize {
+        let base = &self.levels[0];
+        let texels = uv_area2 * (base.width * base.height) as f64;
+        if !(screen_area2 > 0.0) || !(texels > screen_area2) {
+            return 0;
+        }
+        // round(log2(r) / 2) = floor(log2(2 r)) / 2, floor(log2) from the float's exponent
+        // (a libm log2 per triangle shows in profiles).
+        let e = (((2.0 * texels / screen_area2).to_bits() >> 52) & 0x7ff) as i64 - 1023;
+        ((e.max(0) / 2) as usize).min(self.levels.len() - 1)
+    }
+
+    /// Bilinear RGB in `[0, 1]` at texture coordinates `(u, v)` of mip `level` (see the
+    /// module docs).
+    #[inline]
+    fn sample(&self, level: usize, u: f64, v: f64) -> [f64; 3] {
+        let lv = &self.levels[level];
+        let wrap = |a: f64| {
+            if (0.0..=1.0).contains(&a) {
+                a
+            } else {
+                a - a.floor()
+            }
+        };
+        let (u, v) = (wrap(u), wrap(v));
+        let x = (u * lv.width as f64 - 0.5) as f32;
+        let y = ((1.0 - v) * lv.height as f64 - 0.5) as f32;
+        let (x0, y0) = (x.floor(), y.floor());
+        let (fx, fy) = (x - x0, y - y0);
+        let clamp_x = |i: f32| (i.max(0.0) as usize).min(lv.width - 1);
+        let clamp_y = |j: f32| (j.max(0.0) as usize).min(lv.height - 1);
+        let (xa, xb) = (clamp_x(x0), clamp_x(x0 + 1.0));
+        let (ya, yb) = (clamp_y(y0), clamp_y(y0 + 1.0));
+        let (ra, rb) = (ya * lv.width, yb * lv.width);
+        let d = &lv.data;
+        let (p00, p10, p01, p11) = (d[ra + xa], d[ra + xb], d[rb + xa], d[rb + xb]);
+        let mut out = [0.0; 3];
+        for (ch, o) in out.iter_mut().enumerate() {
+            let top = p00[ch] as f32 + (p10[ch] as f32 - p00[ch] as f32) * fx;
+            let bot = p01[ch] as f32 + (p11[ch] as f32 - p01[ch] as f32) * fx;
+            *o = ((top + (bot - top) * fy) * (1.0 / 255.0)) as f64;
+        }
+        out
+    }
 }
 
 fn triples(data: &[f64]) -> Vec<[f64; 3]> {
@@ -142,7 +287,40 @@ impl Mesh {
                 .map(|c| [c[0] as f32, c[1] as f32, c[2] as f32])
                 .collect(),
             normals: triples(normals),
+            uvs: Vec::new(),
+            texture: None,
+            double_sided: false,
         })
+    }
+
+    /// Marks the mesh as double-sided: its back faces are drawn even when the render
+    /// options cull back faces (for open surfaces, whose inside can be seen).
+    pub fn with_double_sided(mut self, double_sided: bool) -> Mesh {
+        self.double_sided = double_sided;
+        self
+    }
+
+    /// Adds per-vertex texture coordinates `uvs (V·2)` and the texture they index;
+    /// the texture then replaces the vertex colours in shading.
+    pub fn with_texture(mut self, uvs: &[f64], texture: Texture, name: &str) -> Result<Mesh> {
+        let uname = format!("{name}.uvs");
+        let nv = self.vertices.len();
+        if uvs.len() != 2 * nv {
+            return Err(GeomError::shape(
+                &uname,
+                format!("({nv}, 2) like vertices"),
+                &[uvs.len() / 2, 2],
+            ));
+        }
+        check_finite(&uname, uvs)?;
+        self.uvs = uvs.chunks_exact(2).map(|c| [c[0], c[1]]).collect();
+        self.texture = Some(texture);
+        Ok(self)
+    }
+
+    /// Whether the mesh is drawn with a texture.
+    pub fn is_textured(&self) -> bool {
+        self.texture.is_some()
     }
 
     pub fn num_vertices(&self) -> usize {
@@ -298,6 +476,11 @@ pub struct RenderOptions {
     pub cull_backfaces: bool,
     /// Near plane (mm, > 0): geometry with `z < near` is clipped away.
     pub near: f64,
+    /// Light colour, a factor per RGB channel (`>= 0`).
+    pub light_color: [f64; 3],
+    /// Shade the colour image; without, only instance ids and the z-buffer depth
+    /// (interpolated `1/z`, not the exact plane depth) are written, rgb stays 0.
+    pub shade: bool,
 }
 
 impl Default for RenderOptions {
@@ -307,7 +490,50 @@ impl Default for RenderOptions {
             ambient: 0.3,
             cull_backfaces: true,
             near: 1.0,
+            light_color: [1.0; 3],
+            shade: true,
         }
+    }
+}
+
+/// Per-instance surface response: colour `tint` (factor per RGB channel, `>= 0`),
+/// specular weight `specular` (`>= 0`) and Blinn–Phong exponent `shininess` (`>= 1`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Material {
+    pub tint: [f64; 3],
+    pub specular: f64,
+    pub shininess: f64,
+}
+
+impl Default for Material {
+    fn default() -> Self {
+        Material {
+            tint: [1.0; 3],
+            specular: 0.0,
+            shininess: 32.0,
+        }
+    }
+}
+
+impl Material {
+    fn check(&self, index: usize) -> Result<()> {
+        check_finite("materials", &self.tint)?;
+        let ok = self.tint.iter().all(|&c| c >= 0.0)
+            && self.specular >= 0.0
+            && self.specular.is_finite()
+            && self.shininess >= 1.0
+            && self.shininess.is_finite();
+        if !ok {
+            return Err(GeomError::degenerate(
+                "materials",
+                index,
+                format!(
+                    "need tint >= 0, specular >= 0 and shininess >= 1, got {:?}",
+                    self
+                ),
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -322,6 +548,13 @@ impl RenderOptions {
             return Err(GeomError::invalid(
                 "ambient",
                 format!("must be in [0, 1], got {}", self.ambient),
+            ));
+        }
+        check_finite("light_color", &self.light_color)?;
+        if self.light_color.iter().any(|&c| c < 0.0) {
+            return Err(GeomError::invalid(
+                "light_color",
+                format!("must be >= 0, got {:?}", self.light_color),
             ));
         }
         if !(self.near > 0.0) || !self.near.is_finite() {
@@ -459,6 +692,14 @@ struct Tri {
     face: u32,
 }
 
+/// What deferred shading reads of a set-up triangle.
+#[derive(Clone, Copy)]
+struct TriMeta {
+    inst: u32,
+    face: u32,
+    screen_area2: f32,
+}
+
 /// Camera-space clip planes `a·p + d >= 0`: near plane and guard band.
 fn clip_planes(cam: &Camera, near: f64) -> [[f64; 4]; 5] {
     let (w, h, g) = (cam.width as f64, cam.height as f64, GUARD_PX);
@@ -554,13 +795,14 @@ fn setup_instance(
     tris: &mut Vec<Tri>,
 ) {
     let planes = clip_planes(cam, opts.near);
+    let cull = opts.cull_backfaces && !posed.mesh.double_sided;
     let mut poly: Vec<[f64; 3]> = Vec::with_capacity(12);
     let mut tmp: Vec<[f64; 3]> = Vec::with_capacity(12);
     for (fi, f) in posed.mesh.faces.iter().enumerate() {
         let [a, b, c] = [f[0] as usize, f[1] as usize, f[2] as usize];
         let (pa, pb, pc) = (posed.cam[a], posed.cam[b], posed.cam[c]);
         // Front side faces the camera iff ((B−A)×(C−A))·(0 − A) > 0 ⟺ det(A,B,C) < 0.
-        if opts.cull_backfaces && dot(pa, cross(pb, pc)) >= 0.0 {
+        if cull && dot(pa, cross(pb, pc)) >= 0.0 {
             continue;
         }
         if posed.inside[a] && posed.inside[b] && posed.inside[c] {
@@ -710,7 +952,30 @@ impl MeshSet {
         instances: &[Instance],
         opts: &RenderOptions,
     ) -> Result<Frame> {
+        self.render_with(cam, instances, opts, &[])
+    }
+
+    /// [`MeshSet::render`] with one [`Material`] per instance (`materials` empty:
+    /// the default material for all).
+    pub fn render_with(
+        &self,
+        cam: &Camera,
+        instances: &[Instance],
+        opts: &RenderOptions,
+        materials: &[Material],
+    ) -> Result<Frame> {
         let opts = opts.checked()?;
+        if !materials.is_empty() && materials.len() != instances.len() {
+            return Err(GeomError::shape(
+                "materials",
+                format!("({}, 5) like the instances", instances.len()),
+                &[materials.len(), 5],
+            ));
+        }
+        for (i, m) in materials.iter().enumerate() {
+            m.check(i)?;
+        }
+        let default_material = Material::default();
         let posed = self.posed(cam, instances, opts.near)?;
         let per_inst: Vec<Vec<Tri>> = posed
             .par_iter()
@@ -759,10 +1024,43 @@ impl MeshSet {
                 }
             });
 
-        // Deferred shading, row-parallel.
+        // Deferred shading, row-parallel. The pixels' triangles are read from a compact
+        // copy of what shading needs (12 bytes, not the 96 of a `Tri`): the random reads of
+        // whole `Tri`s were the largest cache-miss cost of a frame.
+        let meta: Vec<TriMeta> = tris
+            .par_iter()
+            .map(|t| TriMeta {
+                inst: t.inst,
+                face: t.face,
+                screen_area2: (1.0 / (t.inv_area * SUBPIXEL * SUBPIXEL)) as f32,
+            })
+            .collect();
+        drop(tris);
         let mut depth = vec![0f32; w * h];
         let mut instance = vec![-1i32; w * h];
         let mut rgb = vec![0u8; w * h * 3];
+        if !opts.shade {
+            depth
+                .par_chunks_mut(w)
+                .zip(instance.par_chunks_mut(w))
+                .enumerate()
+                .for_each(|(py, (drow, irow))| {
+                    for px in 0..w {
+                        let ti = winner[py * w + px];
+                        if ti != u32::MAX {
+                            irow[px] = meta[ti as usize].inst as i32;
+                            drow[px] = 1.0 / izbuf[py * w + px];
+                        }
+                    }
+                });
+            return Ok(Frame {
+                width: w,
+                height: h,
+                depth,
+                instance,
+                rgb,
+            });
+        }
         let normals_cam: Vec<Vec<[f64; 3]>> = posed
             .par_iter()
             .zip(instances.par_iter())
@@ -785,13 +1083,14 @@ impl MeshSet {
                 let inv_fx = 1.0 / cam.fx;
                 let mut cached = u32::MAX;
                 let mut st = ShadeTri::default();
+                let mut mat = &default_material;
                 for px in 0..w {
                     let k = py * w + px;
                     let ti = winner[k];
                     if ti == u32::MAX {
                         continue;
                     }
-                    let tri = &tris[ti as usize];
+                    let tri = &meta[ti as usize];
                     irow[px] = tri.inst as i32;
                     if ti != cached {
                         let p = &posed[tri.inst as usize];
@@ -799,11 +1098,15 @@ impl MeshSet {
                             p,
                             &normals_cam[tri.inst as usize],
                             p.mesh.faces[tri.face as usize],
+                            tri.screen_area2 as f64,
                         );
+                        mat = materials
+                            .get(tri.inst as usize)
+                            .unwrap_or(&default_material);
                         cached = ti;
                     }
                     let ray = [ray_x0 + px as f64 * inv_fx, ray_y, 1.0];
-                    let (c, z) = st.shade(ray, 1.0 / izbuf[k] as f64, &opts);
+                    let (c, z) = st.shade(ray, 1.0 / izbuf[k] as f64, &opts, mat);
                     drow[px] = z as f32;
                     crow[3 * px..3 * px + 3].copy_from_slice(&c);
                 }
@@ -927,7 +1230,7 @@ fn silhouette_one(
 
 /// Per-triangle shading data (camera frame), cached across the pixels of a triangle.
 #[derive(Default, Clone, Copy)]
-struct ShadeTri {
+struct ShadeTri<'a> {
     a: [f64; 3],
     e0: [f64; 3],
     e1: [f64; 3],
@@ -942,10 +1245,14 @@ struct ShadeTri {
     side: f64,
     n: [[f64; 3]; 3],
     c: [[f64; 3]; 3],
+    uv: [[f64; 2]; 3],
+    texture: Option<&'a Texture>,
+    level: usize,
 }
 
-impl ShadeTri {
-    fn new(p: &Posed, normals: &[[f64; 3]], f: [u32; 3]) -> ShadeTri {
+impl<'a> ShadeTri<'a> {
+    /// `screen_area2`: doubled screen area (px²) of the drawn triangle (mip selection).
+    fn new(p: &Posed<'a>, normals: &[[f64; 3]], f: [u32; 3], screen_area2: f64) -> ShadeTri<'a> {
         let [ia, ib, ic] = [f[0] as usize, f[1] as usize, f[2] as usize];
         let a = p.cam[ia];
         let (e0, e1) = (sub(p.cam[ib], a), sub(p.cam[ic], a));
@@ -958,6 +1265,18 @@ impl ShadeTri {
             [c[0] as f64, c[1] as f64, c[2] as f64]
         };
         let geo_a = dot(geo, a);
+        let (uv, level) = match &p.mesh.texture {
+            Some(tex) => {
+                let uv = [p.mesh.uvs[ia], p.mesh.uvs[ib], p.mesh.uvs[ic]];
+                let (du1, du2) = (
+                    [uv[1][0] - uv[0][0], uv[1][1] - uv[0][1]],
+                    [uv[2][0] - uv[0][0], uv[2][1] - uv[0][1]],
+                );
+                let uv_area2 = (du1[0] * du2[1] - du1[1] * du2[0]).abs();
+                (uv, tex.level_for(uv_area2, screen_area2))
+            }
+            None => ([[0.0; 2]; 3], 0),
+        };
         ShadeTri {
             a,
             e0,
@@ -976,6 +1295,9 @@ impl ShadeTri {
             side: if geo_a > 0.0 { -1.0 } else { 1.0 },
             n: [normals[ia], normals[ib], normals[ic]],
             c: [col(ia), col(ib), col(ic)],
+            uv,
+            texture: p.mesh.texture.as_ref(),
+            level,
         }
     }
 
@@ -983,7 +1305,13 @@ impl ShadeTri {
     /// the exact ray–plane intersection; the z-buffer value `zbuf` (interpolated from
     /// snapped vertices) only decides visibility and is the fallback for edge-on faces.
     #[inline]
-    fn shade(&self, ray: [f64; 3], zbuf: f64, opts: &RenderOptions) -> ([u8; 3], f64) {
+    fn shade(
+        &self,
+        ray: [f64; 3],
+        zbuf: f64,
+        opts: &RenderOptions,
+        mat: &Material,
+    ) -> ([u8; 3], f64) {
         let z_plane = self.geo_a / dot(self.geo, ray);
         let z = if z_plane.is_finite() && z_plane > 0.0 && (z_plane - zbuf).abs() <= 0.01 * zbuf {
             z_plane
@@ -1020,10 +1348,41 @@ impl ShadeTri {
         };
         let lambert = dot(n, opts.light_dir).max(0.0);
         let k = (opts.ambient + (1.0 - opts.ambient) * lambert) * 255.0;
+        let spec = if mat.specular > 0.0 && lambert > 0.0 {
+            // Blinn–Phong: half vector of the light and the view direction (−ray).
+            let view = scale(ray, -1.0 / norm(ray));
+            let hv = [
+                opts.light_dir[0] + view[0],
+                opts.light_dir[1] + view[1],
+                opts.light_dir[2] + view[2],
+            ];
+            let hn = norm(hv);
+            if hn > 1e-12 {
+                mat.specular * (dot(n, hv) / hn).max(0.0).powf(mat.shininess) * 255.0
+            } else {
+                0.0
+            }
+        } else {
+            0.0
+        };
+        let col = match self.texture {
+            Some(tex) => {
+                let u = l0 * self.uv[0][0] + l1 * self.uv[1][0] + l2 * self.uv[2][0];
+                let v = l0 * self.uv[0][1] + l1 * self.uv[1][1] + l2 * self.uv[2][1];
+                tex.sample(self.level, u, v)
+            }
+            None => {
+                let mut c = [0.0; 3];
+                for (ch, cc) in c.iter_mut().enumerate() {
+                    *cc = l0 * self.c[0][ch] + l1 * self.c[1][ch] + l2 * self.c[2][ch];
+                }
+                c
+            }
+        };
         let mut out = [0u8; 3];
         for (ch, o) in out.iter_mut().enumerate() {
-            let col = l0 * self.c[0][ch] + l1 * self.c[1][ch] + l2 * self.c[2][ch];
-            *o = (col * k + 0.5).clamp(0.0, 255.0) as u8;
+            let lc = opts.light_color[ch];
+            *o = ((col[ch] * mat.tint[ch] * k + spec) * lc + 0.5).clamp(0.0, 255.0) as u8;
         }
         (out, z)
     }
@@ -1177,6 +1536,77 @@ mod tests {
             "max {:?}",
             count.iter().max()
         );
+    }
+
+    #[test]
+    fn texture_sampling_is_bilinear_between_texel_centres_and_mips_average() {
+        // 2 x 2 texture: red channel 0, 100 (top row), 200, 40 (bottom row).
+        let data = [0, 0, 0, 100, 0, 0, 200, 0, 0, 40, 0, 0];
+        let tex = Texture::new(&data, 2, 2, "t").expect("texture");
+        let red = |u: f64, v: f64| tex.sample(0, u, v)[0] * 255.0;
+        // texel centres: u = 0.25, 0.75; v = 0.75 (top row), 0.25 (bottom row)
+        assert!((red(0.25, 0.75) - 0.0).abs() < 1e-3);
+        assert!((red(0.75, 0.25) - 40.0).abs() < 1e-3);
+        assert!((red(0.5, 0.75) - 50.0).abs() < 1e-3);
+        assert!((red(0.5, 0.5) - 85.0).abs() < 1e-3); // mean of the four
+        assert!((red(0.0, 0.75) - 0.0).abs() < 1e-3); // clamped at the edge
+        assert!((red(1.25, 0.75) - red(0.25, 0.75)).abs() < 1e-3); // repeats outside [0, 1]
+        assert_eq!(tex.levels.len(), 2);
+        assert_eq!(tex.levels[1].data[0][0], 85); // (0 + 100 + 200 + 40 + 2) / 4
+                                                  // 4 texels on a 1-px triangle: one level up; magnified: level 0
+        assert_eq!(tex.level_for(1.0, 1.0), 1);
+        assert_eq!(tex.level_for(0.1, 1.0), 0);
+    }
+
+    #[test]
+    fn default_material_and_white_light_shade_as_plain_lambert() {
+        let set = MeshSet::new(vec![quad(0.0, 1000.0)]).expect("set");
+        let inst = Instance {
+            mesh: 0,
+            r: EYE,
+            t: [0.0, 0.0, 800.0],
+        };
+        let opts = RenderOptions {
+            light_dir: [0.3, 0.2, -1.0],
+            ..Default::default()
+        };
+        let a = set.render(&cam(), &[inst], &opts).expect("render");
+        let b = set
+            .render_with(&cam(), &[inst], &opts, &[Material::default()])
+            .expect("render");
+        assert_eq!(a, b);
+        let c = set
+            .render(
+                &cam(),
+                &[inst],
+                &RenderOptions {
+                    shade: false,
+                    ..opts
+                },
+            )
+            .expect("render");
+        assert_eq!(c.instance, a.instance);
+        assert!(c.rgb.iter().all(|&x| x == 0));
+        assert!(c
+            .depth
+            .iter()
+            .zip(&a.depth)
+            .all(|(x, y)| (x - y).abs() < 1e-3));
+    }
+
+    #[test]
+    fn double_sided_meshes_are_not_culled() {
+        let flip = [1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0];
+        let inst = Instance {
+            mesh: 0,
+            r: flip,
+            t: [0.0, 0.0, 800.0],
+        };
+        let set = MeshSet::new(vec![quad(0.0, 1000.0).with_double_sided(true)]).expect("set");
+        let f = set
+            .render(&cam(), &[inst], &RenderOptions::default())
+            .expect("render");
+        assert!(f.instance.iter().all(|&i| i == 0));
     }
 
     #[test]
