@@ -47,7 +47,12 @@ def _python(code: str, timeout: float = 120) -> subprocess.CompletedProcess[str]
     package = Path(sempose.__file__).resolve().parents[1]  # the sempose this test run imports
     env = {**os.environ, "PYTHONPATH": str(package) + os.pathsep + str(Path(__file__).parent)}
     return subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, timeout=timeout, env=env
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        errors="backslashreplace",
+        timeout=timeout,
+        env=env,
     )
 
 
