@@ -16,7 +16,7 @@ from urllib.parse import urlparse
 import torch
 import torchvision
 from torch import Tensor, nn
-from torchvision.ops import FrozenBatchNorm2d
+from torchvision.ops import FrozenBatchNorm2d as TorchvisionFrozenBN
 
 from sempose.errors import ConfigError
 from sempose.model.config import BackboneConfig, resolved_frozen_stages, resolved_norm
@@ -26,6 +26,17 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 
 _OUT_CHANNELS = {"resnet18": (128, 256, 512), "resnet34": (128, 256, 512), "resnet50": (512, 1024, 2048)}
 _BLOCKS = {"resnet18": (2, 2, 2, 2), "resnet34": (3, 4, 6, 3), "resnet50": (3, 4, 6, 3)}
+
+
+class FrozenBatchNorm2d(TorchvisionFrozenBN):
+    """torchvision's ``FrozenBatchNorm2d`` (same buffers and state-dict keys) that keeps the
+    input's dtype: torchvision's multiplies a bf16/fp16 activation by fp32 statistics, which
+    turns it (and every following elementwise op of the backbone) into fp32 under autocast."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        scale = self.weight * (self.running_var + self.eps).rsqrt()
+        bias = self.bias - self.running_mean * scale
+        return x * scale.to(x.dtype).reshape(1, -1, 1, 1) + bias.to(x.dtype).reshape(1, -1, 1, 1)
 
 
 def scaled_resnet(name: str, width: float, norm: type[nn.Module]) -> torchvision.models.ResNet:
@@ -182,6 +193,7 @@ class ResNetBackbone(nn.Module):
 
 
 __all__ = [
+    "FrozenBatchNorm2d",
     "IMAGENET_MEAN",
     "IMAGENET_STD",
     "ResNetBackbone",

@@ -30,7 +30,15 @@ Terms and units (weights in :class:`~sempose.model.config.LossConfig`):
   with t decoded from the predicted code (C1: predicted directly); C2 (``joint``):
   ``loss_trans = ‖t−gt‖₂``. The default weights 10 put 1 cm on a par with 0.1 rad.
 
-``loss`` is the weighted sum. Normalisation is over the positives of the whole batch.
+``loss`` is the weighted sum. Normalisation is over the positives of the whole batch; with
+``reduce_positives=True`` (the trainer under DDP) over the mean number of positives per process,
+all-reduced as FCOS's ``reduce_mean``, so that DDP's gradient average equals the gradient of the
+loss of the joined global batch, however unevenly the positives fall on the ranks.
+
+Host synchronisations: one per call (the positives' indices, whose count sizes the pose terms).
+Value checks that would need the values on the host (class indices in range, ``gt_index``
+within ``sym_R``) run where the tensors are host tensors; device tensors are checked by the
+caller before they are moved (:func:`sempose.train.batch.check_targets`).
 """
 
 from __future__ import annotations
@@ -40,6 +48,7 @@ from typing import Any
 
 import numpy as np
 import torch
+import torch.distributed as dist
 from torch import Tensor
 from torchvision.ops import generalized_box_iou_loss, sigmoid_focal_loss
 
@@ -78,8 +87,17 @@ def stack_targets(
     return {k: torch.stack(v) for k, v in out.items()}
 
 
+def _host_max(x: Tensor) -> int | None:
+    """Largest value of a host tensor (numpy: no tensor call); None for device tensors, whose
+    values are not read here (reading them would stall the device)."""
+    if x.device.type != "cpu" or x.numel() == 0:
+        return None
+    return int(x.detach().numpy().max())
+
+
 def check_anchors(targets: Sequence[Mapping[str, Any]], anchors: Tensor, strides: Tensor) -> None:
-    """Raises when a target's ``anchors``/``strides`` differ from the model's points."""
+    """Raises when a target's ``anchors``/``strides`` differ from the model's points. Each
+    comparison reads one flag on the host: the trainer's step calls it once per input shape."""
     for b, tgt in enumerate(targets):
         for key, ref in (("anchors", anchors), ("strides", strides)):
             if key in tgt:
@@ -94,29 +112,40 @@ def check_anchors(targets: Sequence[Mapping[str, Any]], anchors: Tensor, strides
 
 def ignore_mask(targets: Sequence[Mapping[str, Any]], labels: Tensor, num_classes: int) -> Tensor | None:
     """``(B, P, C) bool``, true for the (point, class) pairs of ignored GT (``ignore_labels``)
-    that are not positives of that class; None when no target has any."""
+    that are not positives of that class; None when no target has ``ignore_labels``. Built
+    without reading values on the host (a comparison with the class range, no boolean indexing)."""
     if not any("ignore_labels" in t for t in targets):
         return None
     bsz, num_points = labels.shape
-    ign = torch.full_like(labels, -1)
+    rows = []
     for b, tgt in enumerate(targets):
-        if "ignore_labels" in tgt:
-            x = _as_tensor(tgt["ignore_labels"], torch.int64, labels.device, f"targets[{b}]['ignore_labels']")
-            if tuple(x.shape) != (num_points,):
-                raise InvalidInputError(
-                    f"targets[{b}]['ignore_labels']: expected shape {(num_points,)}, got {tuple(x.shape)}"
-                )
-            if x.numel() and int(x.max()) >= num_classes:
-                raise InvalidInputError(
-                    f"targets[{b}]['ignore_labels']: class {int(x.max())} >= number of classes {num_classes}"
-                )
-            ign[b] = x
-    hit = (ign >= 0) & (ign != labels)
-    if not bool(hit.any()):
-        return None
-    mask = torch.zeros(bsz, num_points, num_classes, dtype=torch.bool, device=labels.device)
-    mask[hit, ign[hit]] = True
-    return mask
+        if "ignore_labels" not in tgt:
+            rows.append(torch.full((num_points,), -1, dtype=torch.int64, device=labels.device))
+            continue
+        x = _as_tensor(tgt["ignore_labels"], torch.int64, labels.device, f"targets[{b}]['ignore_labels']")
+        if tuple(x.shape) != (num_points,):
+            raise InvalidInputError(
+                f"targets[{b}]['ignore_labels']: expected shape {(num_points,)}, got {tuple(x.shape)}"
+            )
+        top = _host_max(x)
+        if top is not None and top >= num_classes:
+            raise InvalidInputError(
+                f"targets[{b}]['ignore_labels']: class {top} >= number of classes {num_classes}"
+            )
+        rows.append(x)
+    ign = torch.stack(rows)
+    classes = torch.arange(num_classes, device=labels.device)
+    return (ign[..., None] == classes) & (ign != labels)[..., None]
+
+
+def reduce_mean(x: Tensor) -> Tensor:
+    """Mean of ``x`` over the processes of the default group (itself outside DDP): FCOS's
+    ``reduce_mean``. An all-reduce on the device, no host synchronisation."""
+    if not (dist.is_available() and dist.is_initialized()) or dist.get_world_size() == 1:
+        return x
+    x = x.clone()
+    dist.all_reduce(x, op=dist.ReduceOp.SUM)
+    return x / dist.get_world_size()
 
 
 def geodesic_loss(R_pred: Tensor, R_gt: Tensor, sym: Tensor | None = None) -> Tensor:
@@ -162,36 +191,41 @@ class SEMPoseLoss:
         self.coder = coder
         self.num_classes = num_classes
 
-    def _symmetries(
-        self, targets: Sequence[Mapping[str, Any]], gt_index: Tensor, pos: Tensor
-    ) -> Tensor | None:
+    def _symmetries(self, targets: Sequence[Mapping[str, Any]], img: Tensor, gt: Tensor) -> Tensor | None:
+        """``(N, S, 3, 3)``: the symmetries of the GT of each positive (image ``img``, GT ``gt``),
+        padded to the largest ``S`` by repeating the first (identity) rotation."""
         if not self.cfg.symmetric_rotation:
             return None
-        per_pos: list[Tensor] = []
-        s_max = 1
         syms = []
         for b, tgt in enumerate(targets):
             if "sym_R" not in tgt:
                 raise InvalidInputError(f"targets[{b}]: symmetric_rotation needs 'sym_R' (G, S, 3, 3)")
-            s = _as_tensor(tgt["sym_R"], torch.float32, gt_index.device, f"targets[{b}]['sym_R']")
+            s = _as_tensor(tgt["sym_R"], torch.float32, gt.device, f"targets[{b}]['sym_R']")
             if s.ndim != 4 or s.shape[-2:] != (3, 3):
                 raise InvalidInputError(f"targets[{b}]['sym_R']: expected (G, S, 3, 3), got {tuple(s.shape)}")
-            syms.append(s)
-            s_max = max(s_max, s.shape[1])
-        for b, s in enumerate(syms):
-            idx = gt_index[b][pos[b]]
-            if idx.numel() and int(idx.max()) >= s.shape[0]:
+            gi = tgt["gt_index"]
+            top = _host_max(gi) if isinstance(gi, Tensor) else (int(np.max(gi)) if np.size(gi) else None)
+            if top is not None and top >= s.shape[0]:
                 raise InvalidInputError(
-                    f"targets[{b}]['sym_R']: {s.shape[0]} GTs, but gt_index reaches {int(idx.max())}"
+                    f"targets[{b}]['sym_R']: {s.shape[0]} GTs, but gt_index reaches {top}"
                 )
-            sel = s[idx]
-            if sel.shape[1] < s_max:  # pad by repeating the first (identity) rotation
-                sel = torch.cat((sel, sel[:, :1].expand(-1, s_max - sel.shape[1], 3, 3)), dim=1)
-            per_pos.append(sel)
-        return torch.cat(per_pos, dim=0)
+            syms.append(s)
+        g_max = max(1, max(s.shape[0] for s in syms))
+        s_max = max(1, max(s.shape[1] for s in syms))
+        eye = torch.eye(3, device=gt.device)
+        padded = eye.expand(len(syms), g_max, s_max, 3, 3).clone()
+        for b, s in enumerate(syms):
+            if s.shape[0] and s.shape[1]:
+                padded[b, : s.shape[0], : s.shape[1]] = s
+                padded[b, : s.shape[0], s.shape[1] :] = s[:, :1]
+        return padded[img, gt.clamp(min=0)]
 
     def __call__(
-        self, outputs: Mapping[str, Tensor], targets: Sequence[Mapping[str, Any]], K: Tensor
+        self,
+        outputs: Mapping[str, Tensor],
+        targets: Sequence[Mapping[str, Any]],
+        K: Tensor,
+        reduce_positives: bool = False,
     ) -> dict[str, Tensor]:
         cls_logits = outputs["cls_logits"]
         bsz, num_points, num_classes = cls_logits.shape
@@ -205,16 +239,23 @@ class SEMPoseLoss:
             raise InvalidInputError(f"K: expected (B, 3, 3) = {(bsz, 3, 3)}, got {tuple(K.shape)}")
         anchors, strides = outputs["anchors"], outputs["strides"]
         check_anchors(targets, anchors, strides)
+        for tgt in targets:  # host tensors: checked here; device ones by the caller
+            if "labels" in tgt and isinstance(tgt["labels"], np.ndarray | Tensor):
+                lab = tgt["labels"]
+                top = _host_max(torch.as_tensor(lab)) if isinstance(lab, np.ndarray) else _host_max(lab)
+                if top is not None and top >= num_classes:
+                    raise InvalidInputError(f"targets: label {top} >= number of classes {num_classes}")
         tg = stack_targets(targets, num_points, device)
         labels = tg["labels"]
-        if int(labels.max()) >= num_classes:
-            raise InvalidInputError(f"targets: label {int(labels.max())} >= number of classes {num_classes}")
         pos = labels >= 0
-        num_pos = int(pos.sum())
-        norm = max(1.0, float(num_pos))
+        # the one host synchronisation: the positives' (image, point) indices
+        idx = pos.nonzero()
+        img, pt = idx[:, 0], idx[:, 1]
+        num_pos = int(idx.shape[0])
+        count = pos.sum().to(torch.float32)
+        norm = (reduce_mean(count) if reduce_positives else count).clamp(min=1.0)
 
-        onehot = torch.zeros_like(cls_logits)
-        onehot[pos, labels[pos]] = 1.0
+        onehot = (labels[..., None] == torch.arange(num_classes, device=device)).to(cls_logits.dtype)
         focal = sigmoid_focal_loss(
             cls_logits, onehot, self.cfg.focal_alpha, self.cfg.focal_gamma, reduction="none"
         )
@@ -231,37 +272,40 @@ class SEMPoseLoss:
             losses["loss"] = sum(losses.values())  # type: ignore[assignment]
             return losses
 
+        def mean(x: Tensor) -> Tensor:  # over the positives (of all ranks with reduce_positives)
+            return x.sum() / norm
+
         # Boxes relative to the anchor in stride units: GIoU is translation/scale invariant.
         zero2 = torch.zeros(num_pos, 2, device=device)
         one = torch.ones(num_pos, device=device)
-        box_pred = self.coder.decode_boxes(outputs["bbox_regression"][pos], zero2, one)
-        box_gt = self.coder.decode_boxes(tg["box_targets"][pos], zero2, one)
-        losses["loss_box"] = self.cfg.box * generalized_box_iou_loss(box_pred, box_gt, reduction="mean")
+        box_pred = self.coder.decode_boxes(outputs["bbox_regression"][img, pt], zero2, one)
+        box_gt = self.coder.decode_boxes(tg["box_targets"][img, pt], zero2, one)
+        losses["loss_box"] = self.cfg.box * mean(generalized_box_iou_loss(box_pred, box_gt, reduction="none"))
 
-        a = anchors[None].expand(bsz, -1, -1)[pos]
-        s = strides[None].expand(bsz, -1)[pos].to(a.dtype)
-        k = K[:, None].expand(-1, num_points, -1, -1)[pos]
-        t_gt = self.coder.decode_target_translation(tg["trans"][pos], a, s, k) / 1000.0
+        a = anchors[pt]
+        s = strides[pt].to(a.dtype)
+        k = K[img]
+        t_gt = self.coder.decode_target_translation(tg["trans"][img, pt], a, s, k) / 1000.0
 
         # the code's frame (allocentric: relative to the GT viewing ray; symmetries act on the
         # model side, R·S_k, so they commute with the change of frame)
-        R_gt = self.coder.rotation_target(tgeo.rot6d_to_matrix(tg["rot6d"][pos]), t_gt)
-        sym = self._symmetries(targets, tg["gt_index"], pos)
-        rot = outputs["rotation"][pos]
+        R_gt = self.coder.rotation_target(tgeo.rot6d_to_matrix(tg["rot6d"][img, pt]), t_gt)
+        sym = self._symmetries(targets, img, tg["gt_index"][img, pt])
+        rot = outputs["rotation"][img, pt]
         if self.coder.rotation == "6d":
             rot_fn = chordal_loss if self.cfg.rotation_loss == "chordal" else geodesic_loss
             loss_rot = rot_fn(self.coder.decode_rotation(rot), R_gt, sym)
         else:
             loss_rot = quaternion_loss(rot, R_gt, sym)
-        losses["loss_rot"] = self.cfg.rot * loss_rot.mean()
+        losses["loss_rot"] = self.cfg.rot * mean(loss_rot)
 
-        t_pred = self.coder.decode_translation(outputs["translation"][pos], a, s, k) / 1000.0
+        t_pred = self.coder.decode_translation(outputs["translation"][img, pt], a, s, k) / 1000.0
         diff = t_pred - t_gt
         if self.cfg.translation == "joint":
-            losses["loss_trans"] = self.cfg.trans_xy * _l2(diff).mean()
+            losses["loss_trans"] = self.cfg.trans_xy * mean(_l2(diff))
         else:
-            losses["loss_trans_xy"] = self.cfg.trans_xy * _l2(diff[:, :2]).mean()
-            losses["loss_trans_z"] = self.cfg.trans_z * diff[:, 2].abs().mean()
+            losses["loss_trans_xy"] = self.cfg.trans_xy * mean(_l2(diff[:, :2]))
+            losses["loss_trans_z"] = self.cfg.trans_z * mean(diff[:, 2].abs())
         losses["loss"] = sum(losses.values())  # type: ignore[assignment]
         return losses
 
@@ -273,5 +317,6 @@ __all__ = [
     "geodesic_loss",
     "ignore_mask",
     "quaternion_loss",
+    "reduce_mean",
     "stack_targets",
 ]

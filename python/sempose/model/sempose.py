@@ -107,10 +107,15 @@ class SEMPoseNet(nn.Module):
         }
 
     def compute_loss(
-        self, outputs: Mapping[str, Tensor], targets: Sequence[Mapping[str, Any]], K: Tensor
+        self,
+        outputs: Mapping[str, Tensor],
+        targets: Sequence[Mapping[str, Any]],
+        K: Tensor,
+        reduce_positives: bool = False,
     ) -> dict[str, Tensor]:
-        """Losses (see :mod:`sempose.model.losses`); ``K (B, 3, 3)`` of the network input."""
-        return self.loss_fn(outputs, targets, K)
+        """Losses (see :mod:`sempose.model.losses`); ``K (B, 3, 3)`` of the network input;
+        ``reduce_positives``: normalise by the mean positives over the DDP processes."""
+        return self.loss_fn(outputs, targets, K, reduce_positives=reduce_positives)
 
     def postprocess(
         self,

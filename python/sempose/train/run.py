@@ -196,8 +196,9 @@ def build_trainer(
 ) -> Trainer:
     """Everything :func:`sempose.commands.train.run` needs, from the config (see module docstring)."""
     from sempose.data.bop import BopDataset
-    from sempose.data.dataset import BopTrainDataset, ResumableSampler, collate
+    from sempose.data.dataset import BopTrainDataset, ResumableSampler
     from sempose.model import build_model
+    from sempose.train.batch import collate_packed
 
     d = cfg.data
     if not d.root and any(s.root is None for s in d.train):
@@ -266,7 +267,7 @@ def build_trainer(
         model,
         train_set,
         sampler,
-        collate,
+        collate_packed,  # targets in three pinned buffers: three copies per step
         sempose_step,
         out_dir,
         model_config=checkpoint_model_config(mcfg),

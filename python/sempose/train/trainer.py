@@ -58,6 +58,7 @@ from sempose.device import (
     unwrap,
 )
 from sempose.errors import ConfigError, DatasetError, InvalidInputError
+from sempose.train.batch import PackedBatch, check_targets, pack_batch, to_device
 from sempose.train.config import TrainConfig, config_to_dict, is_test_split
 from sempose.train.plots import plot_curves
 
@@ -92,20 +93,36 @@ def project_wall_time(
 # the SEMPose step
 
 
-def sempose_step(model: nn.Module, batch: Mapping[str, Any], device: torch.device) -> dict[str, torch.Tensor]:
-    """Forward + loss of :class:`sempose.model.SEMPoseNet` on a collated batch
-    (:func:`sempose.data.dataset.collate`): ``images`` uint8 ``(B, 3, H, W)``, ``K (B, 3, 3)``,
-    ``targets`` (list of per-image dicts)."""
-    images = batch["images"].to(device, non_blocking=True)
+def sempose_step(model: nn.Module, batch: Any, device: torch.device) -> dict[str, torch.Tensor]:
+    """Forward + loss of :class:`sempose.model.SEMPoseNet` on a batch: a
+    :class:`sempose.train.batch.PackedBatch` (:func:`~sempose.train.batch.collate_packed`, what
+    the trainer's loader gives) or a :func:`sempose.data.dataset.collate` dict (``images`` uint8
+    ``(B, 3, H, W)``, ``K (B, 3, 3)``, ``targets`` a list of per-image dicts), packed here.
+
+    Host synchronisations: none here but the anchor-point check, once per input shape (the
+    loss adds one); the integer targets are range-checked on the host before the copy. Under
+    DDP the loss is normalised by the positives averaged over the ranks."""
+    net: Any = unwrap(model)  # the SEMPose network (compute_loss is not nn.Module's)
+    packed = batch if isinstance(batch, PackedBatch) else pack_batch(batch, pin=device.type == "cuda")
+    num_classes = getattr(getattr(net, "cfg", None), "num_classes", None)
+    if num_classes is not None:
+        check_targets(packed, int(num_classes))
+    images, K, targets, points = to_device(packed, device)
     fmt = torch.channels_last if getattr(model, "_sempose_channels_last", False) else torch.contiguous_format
     images = images.to(dtype=torch.float32).div_(255.0).contiguous(memory_format=fmt)
-    K = batch["K"].to(device, dtype=torch.float32, non_blocking=True)
-    targets = [{k: v.to(device, non_blocking=True) for k, v in t.items()} for t in batch["targets"]]
+    shape = (int(images.shape[-2]), int(images.shape[-1]))
+    checked: set[tuple[int, int]] = net.__dict__.setdefault("_sempose_points_checked", set())
+    if points and shape not in checked and targets:
+        targets[0] = {**targets[0], **points}  # equal across the batch (pack_batch checks)
     outputs = model(images)
     with torch.autocast(device_type=device.type, enabled=False):
         outputs = {k: (v.float() if torch.is_floating_point(v) else v) for k, v in outputs.items()}
-        net: Any = unwrap(model)  # the SEMPose network (compute_loss is not nn.Module's)
-        return dict(net.compute_loss(outputs, targets, K))
+        # under DDP: the positives averaged over the ranks normalise the loss
+        ddp = {"reduce_positives": True} if isinstance(model, nn.parallel.DistributedDataParallel) else {}
+        losses = dict(net.compute_loss(outputs, targets, K, **ddp))
+    if points:
+        checked.add(shape)
+    return losses
 
 
 # ---------------------------------------------------------------------------------------------
@@ -228,6 +245,9 @@ class Trainer:
             torch.set_num_threads(sc.threads)
         self.amp_dtype = resolve_amp(sc.amp, self.device)
         self.channels_last = bool(sc.channels_last and self.device.type == "cuda")
+        if self.device.type == "cuda":
+            # one input size throughout: cuDNN picks its fastest kernels once, in the first steps
+            torch.backends.cudnn.benchmark = True
         model = model.to(self.device)
         if self.channels_last:
             model = model.to(memory_format=torch.channels_last)
@@ -445,12 +465,13 @@ class Trainer:
             self.epoch += 1
             self.batch_in_epoch = 0
 
-    def _any(self, flag: bool) -> bool:
+    def _any_flags(self, *flags: bool) -> tuple[bool, ...]:
+        """Each flag, true where it is true on any rank (one all-reduce under DDP)."""
         if not self.dist.enabled:
-            return flag
-        t = torch.tensor([1.0 if flag else 0.0], device=self.device)
+            return flags
+        t = torch.tensor([1.0 if f else 0.0 for f in flags], device=self.device)
         dist.all_reduce(t, op=dist.ReduceOp.MAX)
-        return bool(t.item() > 0)
+        return tuple(v > 0 for v in t.tolist())
 
     def validate(self) -> dict[str, Any]:
         if self.validate_fn is None:
@@ -496,8 +517,14 @@ class Trainer:
         self._open_tensorboard()
         sc = self.cfg.schedule
         clip = self.cfg.optim.clip_grad_norm
+        log_every = max(sc.log_every, 1)
         losses: list[float] = []
         window: dict[str, list[float]] = {}
+        # per step, one device tensor [loss, its terms..., grad norm, finite]; read on the host in
+        # one transfer at the logging interval (reading them every step would stall the device)
+        pending: list[torch.Tensor] = []
+        pending_keys: list[str] = []
+        last_finite = True
         status = "finished"
         t_start = time.time()
         self._fit_start = t_start
@@ -506,6 +533,9 @@ class Trainer:
         imgs_since_log = 0
         self.model.train()
         params = [p for p in self.model.parameters() if p.requires_grad]
+        # the fused AdamW kernel skips its update where found_inf is set: the finiteness of the
+        # loss is decided on the device (the GradScaler does the same under fp16)
+        skip_on_device = not self.scaler.is_enabled() and bool(self.optimizer.defaults.get("fused"))
         bar = None
         if self.progress:
             from tqdm.auto import tqdm
@@ -513,73 +543,108 @@ class Trainer:
             bar = tqdm(
                 total=self.total_steps, initial=self.step, desc="train", unit="step", dynamic_ncols=True
             )
+
+        def flush() -> None:
+            nonlocal last_finite
+            if not pending:
+                return
+            rows = torch.stack(pending).tolist()  # the logging interval's one transfer
+            pending.clear()
+            for row in rows:
+                losses.append(row[0])
+                for k, v in zip(pending_keys, row, strict=True):
+                    window.setdefault(k, []).append(v)
+            last_finite = bool(rows[-1][-1] > 0.5)
+
         batches = self._batches()
         try:
             with _Interrupt() as interrupt:
                 while self.step < self.total_steps:
-                    if self._any(interrupt.flag):
-                        status = "interrupted"
-                        break
-                    if sc.time_limit_min is not None and self._any(
-                        time.time() - t_start > 60.0 * sc.time_limit_min
-                    ):
-                        status = "time_limit"
-                        break
+                    # the stop flags: every step alone; under DDP agreed by all ranks (an
+                    # all-reduce read on the host) once per logging interval
+                    if not self.dist.enabled or self.step % log_every == 0:
+                        over = (
+                            sc.time_limit_min is not None and time.time() - t_start > 60.0 * sc.time_limit_min
+                        )
+                        stop_int, stop_time = self._any_flags(interrupt.flag, over)
+                        if stop_int:
+                            status = "interrupted"
+                            break
+                        if stop_time:
+                            status = "time_limit"
+                            break
                     batch = next(batches)
                     self.optimizer.zero_grad(set_to_none=True)
                     with self._autocast():
                         out = self.step_fn(self.train_model, batch, self.device)
                     loss = out["loss"]
-                    finite = bool(torch.isfinite(loss).item())
-                    if finite:
-                        self.scaler.scale(loss).backward()
-                        self.scaler.unscale_(self.optimizer)
-                        gnorm = (
-                            torch.nn.utils.clip_grad_norm_(params, clip)
-                            if clip > 0
-                            else torch.linalg.vector_norm(
-                                torch.stack([p.grad.norm() for p in params if p.grad is not None])
-                            )
+                    finite = torch.isfinite(loss.detach())
+                    self.scaler.scale(loss).backward()
+                    self.scaler.unscale_(self.optimizer)
+                    gnorm = (
+                        torch.nn.utils.clip_grad_norm_(params, clip)
+                        if clip > 0
+                        else torch.linalg.vector_norm(
+                            torch.stack([p.grad.norm() for p in params if p.grad is not None])
                         )
-                        self.scaler.step(self.optimizer)
-                        self.scaler.update()
-                    else:
-                        gnorm = torch.tensor(float("nan"))
+                    )
+                    if skip_on_device:
+                        self.optimizer.found_inf = (~finite).to(torch.float32)  # type: ignore[attr-defined]
+                    self.scaler.step(self.optimizer)
+                    if skip_on_device:
+                        del self.optimizer.found_inf  # type: ignore[attr-defined]
+                    self.scaler.update()
                     lr = self.optimizer.param_groups[0]["lr"]
                     self.scheduler.step()
                     self.step += 1
                     self.batch_in_epoch += 1
-                    lv = float(loss.detach().item())
-                    losses.append(lv)
-                    run_steps = len(losses)
-                    if run_steps == PROJECTION_SKIP:
-                        t_proj = time.time()
-                    elif run_steps == PROJECTION_SKIP + PROJECTION_STEPS and t_proj is not None:
-                        self.projection = project_wall_time(
-                            (time.time() - t_proj) / PROJECTION_STEPS,
-                            self.step,
-                            self.total_steps,
-                            self.device,
+                    scalars = {k: v.detach() for k, v in out.items() if torch.is_tensor(v) and v.numel() == 1}
+                    pending_keys = ["loss", *(k for k in scalars if k != "loss"), "grad_norm", "finite"]
+                    pending.append(
+                        torch.stack(
+                            [
+                                scalars.get("loss", loss.detach()).reshape(()).float(),
+                                *(scalars[k].reshape(()).float() for k in pending_keys[1:-2]),
+                                gnorm.detach().reshape(()).float().to(finite.device),
+                                finite.reshape(()).float(),
+                            ]
                         )
-                        if self.dist.is_main:
-                            print(f"sempose train: {self.projection['text']}", file=sys.stderr, flush=True)
+                    )
+                    run_steps = len(losses) + len(pending)
+                    if run_steps in (PROJECTION_SKIP, PROJECTION_SKIP + PROJECTION_STEPS):
+                        if self.device.type == "cuda":  # the queued work is part of the time
+                            torch.cuda.synchronize(self.device)
+                        if run_steps == PROJECTION_SKIP:
+                            t_proj = time.time()
+                        elif t_proj is not None:
+                            self.projection = project_wall_time(
+                                (time.time() - t_proj) / PROJECTION_STEPS,
+                                self.step,
+                                self.total_steps,
+                                self.device,
+                            )
+                            if self.dist.is_main:
+                                print(
+                                    f"sempose train: {self.projection['text']}", file=sys.stderr, flush=True
+                                )
                     imgs_since_log += sc.batch_size * self.dist.world_size
-                    for k, v in out.items():
-                        if torch.is_tensor(v) and v.numel() == 1:
-                            window.setdefault(k, []).append(float(v.detach().item()))
-                    window.setdefault("grad_norm", []).append(float(gnorm))
                     if bar is not None:
                         bar.update(1)
-                        bar.set_postfix(loss=f"{lv:.4f}", lr=f"{lr:.2e}", refresh=False)
-                    if self.step % max(sc.log_every, 1) == 0 or self.step == self.total_steps:
+                    if self.step % log_every == 0 or self.step == self.total_steps:
+                        flush()
                         now = time.time()
                         rec = {"kind": "train", "step": self.step, "epoch": self.epoch, "lr": lr}
-                        rec.update({k: sum(v) / len(v) for k, v in window.items() if v})
+                        rec.update({k: sum(v) / len(v) for k, v in window.items() if v and k != "finite"})
                         rec["images_per_s"] = imgs_since_log / max(now - t_log, 1e-9)
                         if self.projection is not None:
                             rec["projected_total_h"] = self.projection["total_h"]
-                        rec["finite"] = finite
+                        rec["finite"] = last_finite
+                        skipped = sum(1 for v in window.get("finite", []) if v < 0.5)
+                        if skipped:
+                            rec["skipped_steps"] = skipped  # non-finite loss: no update
                         self._log(rec)
+                        if bar is not None:
+                            bar.set_postfix(loss=f"{losses[-1]:.4f}", lr=f"{lr:.2e}", refresh=False)
                         window.clear()
                         t_log, imgs_since_log = now, 0
                     last = self.step == self.total_steps
@@ -587,11 +652,13 @@ class Trainer:
                         self.validate()
                     if (sc.ckpt_every > 0 and self.step % sc.ckpt_every == 0) or last:
                         self.save("latest.pt")
+                flush()
                 if status == "time_limit":
                     self.validate()  # the curve gets its end point
                 if status != "finished":
                     self.save("latest.pt")
         finally:
+            flush()
             batches.close()  # shuts the loader workers down
             if bar is not None:
                 bar.close()
