@@ -50,7 +50,7 @@ import numpy as np
 import torch
 import torch.distributed as dist
 from torch import Tensor
-from torchvision.ops import generalized_box_iou_loss, sigmoid_focal_loss
+from torchvision.ops import sigmoid_focal_loss
 
 from sempose import geometry_torch as tgeo
 from sempose.errors import InvalidInputError
@@ -136,6 +136,23 @@ def ignore_mask(targets: Sequence[Mapping[str, Any]], labels: Tensor, num_classe
     ign = torch.stack(rows)
     classes = torch.arange(num_classes, device=labels.device)
     return (ign[..., None] == classes) & (ign != labels)[..., None]
+
+
+def giou_loss(boxes1: Tensor, boxes2: Tensor, eps: float = 1e-7) -> Tensor:
+    """Per-box GIoU loss of ``(x1, y1, x2, y2)`` boxes: torchvision's
+    ``generalized_box_iou_loss(reduction="none")`` (same eps, values and gradients) without its
+    boolean-mask indexing, each of which is a host synchronisation on a GPU."""
+    x1, y1, x2, y2 = boxes1.unbind(-1)
+    x1g, y1g, x2g, y2g = boxes2.unbind(-1)
+    w = (torch.minimum(x2, x2g) - torch.maximum(x1, x1g)).clamp(min=0)
+    h = (torch.minimum(y2, y2g) - torch.maximum(y1, y1g)).clamp(min=0)
+    inter = w * h
+    union = (x2 - x1) * (y2 - y1) + (x2g - x1g) * (y2g - y1g) - inter
+    iou = inter / (union + eps)
+    hull = (torch.maximum(x2, x2g) - torch.minimum(x1, x1g)) * (
+        torch.maximum(y2, y2g) - torch.minimum(y1, y1g)
+    )
+    return 1 - (iou - (hull - union) / (hull + eps))
 
 
 def reduce_mean(x: Tensor) -> Tensor:
@@ -280,7 +297,7 @@ class SEMPoseLoss:
         one = torch.ones(num_pos, device=device)
         box_pred = self.coder.decode_boxes(outputs["bbox_regression"][img, pt], zero2, one)
         box_gt = self.coder.decode_boxes(tg["box_targets"][img, pt], zero2, one)
-        losses["loss_box"] = self.cfg.box * mean(generalized_box_iou_loss(box_pred, box_gt, reduction="none"))
+        losses["loss_box"] = self.cfg.box * mean(giou_loss(box_pred, box_gt))
 
         a = anchors[pt]
         s = strides[pt].to(a.dtype)
@@ -315,6 +332,7 @@ __all__ = [
     "check_anchors",
     "chordal_loss",
     "geodesic_loss",
+    "giou_loss",
     "ignore_mask",
     "quaternion_loss",
     "reduce_mean",

@@ -66,7 +66,14 @@ StepFn = Callable[[nn.Module, Any, torch.device], Mapping[str, torch.Tensor]]
 ValidateFn = Callable[[nn.Module, int], Mapping[str, float]]
 
 #: Train-config keys that must match for --resume (they define the optimisation trajectory).
-RESUME_KEYS = ("optim", "schedule.epochs", "schedule.iterations", "schedule.batch_size", "schedule.seed")
+RESUME_KEYS = (
+    "optim",
+    "schedule.epochs",
+    "schedule.iterations",
+    "schedule.batch_size",
+    "schedule.seed",
+    "data.epoch_size",
+)
 
 
 #: The projection of the run's wall time skips this many steps (CUDA/cuDNN warm-up, loader start)
@@ -336,6 +343,7 @@ class Trainer:
             "epoch": self.epoch,
             "batch_in_epoch": self.batch_in_epoch,
             "total_steps": self.total_steps,
+            "world_size": self.dist.world_size,
             "rng": ckpt_io.rng_state(),
             "best_metric": self.best_metric,
             "metrics": dict(self.last_metrics),
@@ -364,6 +372,22 @@ class Trainer:
                 a = a.get(part) if isinstance(a, dict) else None
                 b = b.get(part) if isinstance(b, dict) else None
             ckpt_io.check_same_config({dotted: a}, {dotted: b}, "training config", path)
+        # the restored OneCycle schedule and data position are in steps of this run's size: a
+        # changed epoch (data.epoch_size, or the counted dataset), batch or process count would
+        # silently stretch or cut the schedule and skip or repeat data
+        saved_world = int(ck.get("world_size", 1))
+        if saved_world != self.dist.world_size:
+            raise ConfigError(
+                f"checkpoint {path} was written by {saved_world} process(es), this run has "
+                f"{self.dist.world_size}: the steps, the learning-rate schedule and the data order would "
+                "not continue; resume with the same torchrun --nproc_per_node"
+            )
+        if "total_steps" in ck and int(ck["total_steps"]) != self.total_steps:
+            raise ConfigError(
+                f"checkpoint {path} was written for {int(ck['total_steps'])} steps, this run has "
+                f"{self.total_steps} ({self.batches_per_epoch} batches per epoch): the training set's "
+                "size (data.epoch_size or the dataset) changed; resume with the same data"
+            )
         try:
             self.model.load_state_dict(ck["model"])
         except RuntimeError as exc:
