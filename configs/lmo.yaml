@@ -13,12 +13,14 @@
 #     needs a folder: --set data.augment.background_dir=/data/VOCdevkit/VOC2012/JPEGImages),
 #     colour (multiply, contrast, HSV, add; p 0.8), blur, noise and cut-out (coarse dropout).
 #   - Model selection on a held-out PBR scene (49), never on the test split.
-#   - An epoch is data.epoch_size = 16,000 images: 150 epochs = 150,000 steps of 16 = 2.4 M
-#     images, ~48 passes over the 50k PBR images.
-# Time per run (reasoned, not measured: no GPU has run it yet; benchmarks/gpu_check.py
-# measures it): 0.15-0.35 s/step on one H100 (bf16, channels_last; see configs/ycbv.yaml for the
-# arithmetic) -> 6-15 h for 150,000 steps, at most about a day even at 0.5 s/step. `sempose train`
-# prints the projected wall time on its device after its first 25 steps.
+# Schedule: 150 epochs, each one pass over the training images (as the paper and mmdetection count
+# an epoch): data.epoch_size = 49,000 = BOP's 50,000 LM PBR images - the 1,000 of held-out scene 49.
+# 150 epochs x 3,062 steps of 16 = 459,300 steps = 7.35 M images. `--print-config` prints this and,
+# where data.root is readable, says whether the dataset there has as many images.
+# Time per run (an estimate: no measured step time exists yet; benchmarks/gpu_check.py measures
+# it and `sempose train` prints the projection after 25 steps): ~9 TFLOP per step of 16 (torch's
+# FlopCounterMode; see configs/ycbv.yaml) -> 0.04-0.09 s/step at 10-25 % of an H100's dense bf16
+# peak, 5-12 h for 459,300 steps; on the paper's RTX 4090D 0.25-0.6 s/step, 1.3-3 days.
 # Dataset paths are arguments:
 #   sempose train --config configs/lmo.yaml --set data.root=/data/bop/lmo \
 #       --set data.augment.background_dir=/data/VOCdevkit/VOC2012/JPEGImages --out runs/lmo
@@ -35,7 +37,7 @@ data:
   root: null                      # --set data.root=/path/to/lmo
   train:
     - {split: train_pbr, ratio: 1.0}
-  epoch_size: 16000               # images per epoch (see the header)
+  epoch_size: 49000               # = the training images (see the header): one pass per epoch
   val:
     split: train_pbr              # held-out training scene, never the test split
     scenes: [49]                  # removed from training
@@ -75,7 +77,7 @@ optim:
   final_div_factor: 1.0e4
   clip_grad_norm: 35.0
 schedule:
-  epochs: 150                     # x data.epoch_size / batch_size = 150,000 steps
+  epochs: 150                     # x 3,062 steps (data.epoch_size // batch_size) = 459,300 steps
   iterations: null
   batch_size: 16                  # per process
   seed: 0
@@ -84,5 +86,5 @@ schedule:
   sync_bn: true
   device: auto
   log_every: 50
-  val_every: 10000
-  ckpt_every: 2000
+  val_every: 20000                # 23 validations of 200 images
+  ckpt_every: 5000

@@ -11,17 +11,22 @@
 #   - GT with visib_fract < 0.1 get no positives and are ignored by the loss (data.min_visib_fract).
 #   - Model selection on held-out training scenes, never on the test split: PBR scene 49 (all 21
 #     objects appear in PBR scenes) is removed from training and validates; best.pt is picked on it.
-#   - An epoch is data.epoch_size = 16,000 images (as mmdetection defines an epoch over a dataset;
-#     "all real + PBR images", ~163k, would make 150 epochs ~1.5 M steps, weeks on one GPU):
-#     150 epochs x 1,000 steps of 16 = 150,000 steps = 2.4 M images, ~15 passes over the data.
-# Time per run (reasoned, not measured: no GPU has run it yet; benchmarks/gpu_check.py
-# measures it): a step of sempose-r50 at batch 16, 640x480, bf16 + channels_last is ~0.06 TFLOP
-# per image forward, ~3x that for training, ~3 TFLOP per step; at the 10-20 % of peak such convnets
-# reach on an H100 that is 0.15-0.35 s/step, i.e. 6-15 h for 150,000 steps, with validations
-# (15 x 200 images) well under an hour: at most about a day on one H100 even at 0.5 s/step (21 h).
-# `sempose train ... --print-config` prints the total steps; `sempose train` prints the projected
-# wall time on its device after its first 25 steps. The loader must deliver 16 images per step:
-# num_workers 12 assumes a 16-core host (gpu_check.py measures images/s per worker).
+#   - The real:PBR mix is not stated either: half and half (data.train ratios).
+# Schedule: 150 epochs, each a full pass's worth of images as the paper (and mmdetection, whose
+# epoch is one pass over the dataset) count it: data.epoch_size = 162,198 = BOP's 113,198
+# train_real + 50,000 train_pbr images - the 1,000 of held-out PBR scene 49. At the 0.5:0.5 mix an
+# epoch draws 81,099 of each, i.e. 0.72 passes over the real and 1.66 over the PBR images.
+# 150 epochs x 10,137 steps of 16 = 1,520,550 steps = 24.3 M images. `--print-config` prints this
+# and, where data.root is readable, says whether the dataset there has as many images.
+# configs/ycbv-short.yaml is the same recipe on a tenth of the images (150,000 steps).
+# Time per run (an estimate: no measured step time exists yet; benchmarks/gpu_check.py measures
+# it and `sempose train` prints the projection on its device after 25 steps): torch's
+# FlopCounterMode (2 FLOPs per multiply-add) counts 0.137 TFLOP for one 640x480 forward of
+# sempose-r50 and 0.57 TFLOP for forward + backward, ~9 TFLOP per step of 16. At 10-25 % of an
+# H100's ~990 TFLOP/s dense bf16 that is 0.04-0.09 s/step, 17-38 h for the 1.52 M steps; on the
+# paper's RTX 4090D (~150 TFLOP/s) 0.25-0.6 s/step, 4-11 days. The loader must then deliver
+# 180-400 images/s: num_workers 12 assumes a 16-core host, and on-the-fly visibility maps may be
+# the bound (gpu_check.py measures images/s per worker; `sempose preprocess` caches the maps).
 # Dataset paths are arguments:
 #   sempose train --config configs/ycbv.yaml --set data.root=/data/bop/ycbv --out runs/ycbv --print-config
 #   sempose train --config configs/ycbv.yaml --set data.root=/data/bop/ycbv --out runs/ycbv
@@ -38,7 +43,7 @@ data:
   train:                          # the real:PBR mix is not given by the paper; half and half
     - {split: train_real, ratio: 0.5}
     - {split: train_pbr, ratio: 0.5}
-  epoch_size: 16000               # images per epoch (see the header)
+  epoch_size: 162198              # = the training images (see the header): 150 passes' worth
   val:
     split: train_pbr              # held-out training scene, never the test split
     scenes: [49]                  # removed from training
@@ -74,7 +79,7 @@ optim:
   final_div_factor: 1.0e4
   clip_grad_norm: 35.0
 schedule:
-  epochs: 150                     # x data.epoch_size / batch_size = 150,000 steps
+  epochs: 150                     # x 10,137 steps (data.epoch_size // batch_size) = 1,520,550 steps
   iterations: null
   batch_size: 16                  # per process
   seed: 0
@@ -83,5 +88,5 @@ schedule:
   sync_bn: true                   # DDP: trainable BN -> SyncBatchNorm (the frozen backbone BN stays)
   device: auto
   log_every: 50
-  val_every: 10000
-  ckpt_every: 2000
+  val_every: 50000                # 30 validations of 200 images
+  ckpt_every: 5000

@@ -98,4 +98,5 @@ def test_print_config_summarises_the_recipe(capsys) -> None:
     assert "FrozenBatchNorm2d" in err and "frozen stages: 2 (stem + layer1)" in err
     assert "visib_fract < 0.1" in err
     assert "validation: train_pbr scenes [49] (held-out training scenes)" in err
-    assert "total steps: 150,000 = 150 epochs x 1,000 steps" in err
+    assert "total steps: 1,520,550 = 150 epochs x 10,137 steps (epoch = 162,198 images" in err
+    assert "passes: 150.0 over the training images if they number 162,198" in err

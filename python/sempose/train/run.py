@@ -337,25 +337,38 @@ def describe(cfg: TrainConfig, world_size: int | None = None) -> list[str]:
             f"total steps: {sc.iterations} (schedule.iterations), {sc.iterations * per_step:,} images"
         )
     else:
-        epoch = d.epoch_size
-        how = "data.epoch_size"
+        counted: int | None = None
+        count_error = ""
+        try:
+            counted = _count_training_images(cfg)
+        except Exception as exc:  # no dataset here: say what is missing
+            count_error = str(exc)
+        epoch = d.epoch_size if d.epoch_size is not None else counted
+        how = "data.epoch_size" if d.epoch_size is not None else "all training images"
         if epoch is None:
-            try:
-                epoch = _count_training_images(cfg)
-                how = "all training images"
-            except Exception as exc:  # no dataset here: say what is missing
-                lines.append(
-                    f"total steps: {sc.epochs} epochs x (all training images) / {per_step}; set "
-                    f"data.root (or data.epoch_size) to count them ({exc})"
-                )
-                epoch = None
-        if epoch is not None:
+            lines.append(
+                f"total steps: {sc.epochs} epochs x (all training images) / {per_step}; set "
+                f"data.root (or data.epoch_size) to count them ({count_error})"
+            )
+        else:
             steps_per_epoch = -(-epoch // world) // sc.batch_size
             total = sc.epochs * steps_per_epoch
             lines.append(
                 f"total steps: {total:,} = {sc.epochs} epochs x {steps_per_epoch:,} steps (epoch = {epoch:,} "
                 f"images, {how}; batch {sc.batch_size} x {world} process(es)); {total * per_step:,} images"
             )
+            if counted is not None:
+                differs = "" if counted == epoch else " (data.epoch_size differs from that count)"
+                lines.append(
+                    f"passes: {total * per_step / counted:.1f} over the {counted:,} training images counted "
+                    f"in the dataset{differs}"
+                )
+            else:
+                lines.append(
+                    f"passes: {total * per_step / epoch:.1f} over the training images if they number "
+                    f"{epoch:,} (data.epoch_size; the dataset is not readable here to count them: "
+                    f"{count_error})"
+                )
     a = d.augment
     if a.enabled:
         bg = (
