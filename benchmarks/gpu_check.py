@@ -1,37 +1,44 @@
-"""A prepared GPU check: run it once on a GPU machine; it fits in 8 minutes.
+"""A prepared GPU check: run it once on a GPU machine; it fits in 8 minutes on one H100.
 
     python benchmarks/gpu_check.py --out runs/gpu_check             # on the GPU machine
     python benchmarks/gpu_check.py --smoke --out /tmp/gpu_check     # tiny sizes on the CPU (tests)
 
+It needs only the installed ``sempose`` wheel and torch, torchvision, numpy, opencv, trimesh,
+pyyaml, tqdm, safetensors: no Rust toolchain, no checkout ``.venv`` (the README, "Training on
+YCB-V / LM-O", says how to install the wheel beside an existing CUDA torch;
+``scripts/gpu_check_from_wheel.sh`` does it in a fresh venv). ``configs/`` is read from beside this
+file.
+
 Writes ``gpu_check.json`` (every number, the machine, the settings) and ``gpu_check.md`` (the
-tables) to ``--out``, after every section, so a run cut short keeps what it measured.
+tables) to ``--out`` when each section ends, so a run cut short keeps what it measured. Each
+section has its own time budget (``SECTION_BUDGET_S``; a timing loop stops at its budget and
+records how many runs it made).
 
 Sections:
 
-1. **Inference latency** at 640x480, batch 1, of sempose-r50 end to end: a uint8 image and K in,
-   :class:`sempose.predict.Detection` objects out (host-to-device copy, forward, post-processing
-   with top-k/NMS, pose decoding, device-to-host copy), timed with CUDA events around the whole
-   call after ``--warmup`` calls, median (and p90) of ``--runs`` (>= 100) calls. Variants: fp32;
-   bf16 (fp16 where the GPU has no bf16) autocast + channels_last; ``torch.compile`` of the network
-   with that precision where it compiles. Beside it, in the same run, torchvision's
-   ``fcos_resnet50_fpn`` (same 640x480 input: ``min_size=480, max_size=640``; its own
-   post-processing included) in fp32 and bf16 + channels_last. The paper: 31 ms on an RTX 3090.
-2. **Latency against the number of objects**: images rendered by :mod:`sempose.synth` with 1, 4,
-   16 and 64 objects (as many as stay visible; the JSON has the count), with every candidate kept
-   (score threshold 0: an untrained network must not skip the NMS/decoding work), to show the time
-   is flat (fixed candidate count).
-3. **One training step** at batch 16, 640x480 (the recipe's frozen BN + frozen stem/layer1
-   architecture; random weights, as the file may be missing), with AMP bf16 and fp16 + GradScaler,
-   channels_last, fused AdamW, clipping: median time of ``--train-steps`` steps and peak memory.
-   Targets come from the real data pipeline (section 4's samples).
-4. **Data loader**: :class:`sempose.data.dataset.BopTrainDataset` with the YCB-V config's
-   pipeline (``configs/ycbv.yaml``: visible_mbd on the fly, colour chain, ``min_visib_fract``) on a
-   synthetic 640x480 BOP split with YCB-V's camera, images/s of one process (= one worker), then a
-   DataLoader with ``--workers`` workers; the workers one measured step needs at batch 16.
-   ``--dataset-root ROOT --split S`` uses a real dataset instead.
+1. **machine**: GPU, driver, CUDA, cuDNN, torch, TF32 settings, CPU.
+2. **latency** at 640x480, batch 1, of sempose-r50 end to end (uint8 image and K in, poses out:
+   copy, forward, post-processing with top-k/NMS, decoding, copy back), CUDA events, median and
+   p90 of ``--runs`` calls: fp32 (TF32 convolutions and matmuls, named so), bf16 (contiguous
+   weights), bf16 + channels_last; beside it torchvision's ``fcos_resnet50_fpn`` (``weights=None``,
+   same input, its own post-processing) in fp32 and bf16 + channels_last. ``torch.compile`` comes
+   last (section **compile**), as its compilation takes the longest.
+3. **objects**: latency with exactly 1, 4, 16 and 64 objects rendered in the image, every
+   candidate kept (score threshold 0), to show the time does not grow with the objects.
+4. **train**: 100 steps of the real ``sempose train --config configs/ycbv.yaml`` (a subprocess;
+   weights off) on a synthetic 640x480 set rendered here, with ``--workers`` loader workers,
+   pinned memory, AMP, a checkpoint, a validation and the wall time projected for the paper's
+   schedule (``configs/ycbv.yaml``, ``configs/lmo.yaml``) and the short one.
+5. **steps**: the step alone on one batch of that set, fp32 / bf16 / bf16 + channels_last (and
+   compiled, in **compile**), with the peak memory.
+6. **loader**: the configs/ycbv.yaml pipeline's images/s of one worker (one torch, OpenCV and
+   core thread), the rate of ``--workers`` workers, and the workers a measured step needs.
+7. **convergence**: a 3-minute ``sempose demo`` on the GPU (the demo's recipe, device cuda), scored
+   on its test split beside the demo's targets (the CPU demo's numbers: docs/performance.md).
 
-``--smoke``: the same code with tiny sizes on the CPU (a 64x48 input, a small network, 2 runs), run
-by ``tests/test_gpu_check.py`` so the script cannot rot. Its numbers mean nothing.
+``--smoke``: the same code with tiny sizes on the CPU (a 64x48 input, a small network, 4 steps of
+``sempose train``; about a minute on 2 shared cores; the convergence run is left to the demo's own
+tests), run by ``tests/test_gpu_check.py`` so the script cannot rot. Its numbers mean nothing.
 """
 
 from __future__ import annotations
@@ -54,7 +61,23 @@ import numpy as np
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "python"))
+if (ROOT / "python" / "sempose").is_dir() and os.environ.get("SEMPOSE_GPU_CHECK_INSTALLED") != "1":
+    sys.path.insert(0, str(ROOT / "python"))  # a checkout; an installed wheel otherwise
+CONFIGS = ROOT / "configs"
+
+#: Seconds each section may take on one H100 (the sum stays under 8 minutes).
+SECTION_BUDGET_S = {
+    "machine": 5.0,
+    "latency": 60.0,
+    "objects": 40.0,
+    "dataset": 40.0,
+    "train": 120.0,
+    "steps": 45.0,
+    "loader": 30.0,
+    "compile": 60.0,
+    "convergence": 200.0,
+}
+SMOKE_BUDGET_S = 60.0
 
 #: YCB-V's camera (BOP camera_uw.json) at 640x480.
 YCBV_K = (1066.778, 1067.487, 312.9869, 241.3109)
@@ -70,16 +93,22 @@ SMOKE_MODEL = {
 # timing
 
 
-def timed(fn: Callable[[], Any], device: torch.device, warmup: int, runs: int) -> dict[str, Any]:
+def timed(
+    fn: Callable[[], Any], device: torch.device, warmup: int, runs: int, budget_s: float = math.inf
+) -> dict[str, Any]:
     """Median/p90/min milliseconds of ``runs`` calls of ``fn`` after ``warmup`` calls: CUDA events
     around each call on a GPU (the event pair brackets everything the call queued), otherwise
-    ``perf_counter``."""
+    ``perf_counter``. Stops after ``budget_s`` seconds (at least one timed call; ``runs`` says
+    how many were made)."""
+    t_end = time.perf_counter() + budget_s
     for _ in range(warmup):
         fn()
     ms: list[float] = []
     if device.type == "cuda":
         torch.cuda.synchronize(device)
         for _ in range(runs):
+            if ms and time.perf_counter() > t_end:
+                break
             start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
             start.record()
             fn()
@@ -88,6 +117,8 @@ def timed(fn: Callable[[], Any], device: torch.device, warmup: int, runs: int) -
             ms.append(start.elapsed_time(end))
     else:
         for _ in range(runs):
+            if ms and time.perf_counter() > t_end:
+                break
             t0 = time.perf_counter()
             fn()
             ms.append((time.perf_counter() - t0) * 1e3)
@@ -96,7 +127,7 @@ def timed(fn: Callable[[], Any], device: torch.device, warmup: int, runs: int) -
         "median_ms": statistics.median(ms),
         "p90_ms": ms[min(len(ms) - 1, int(0.9 * len(ms)))],
         "min_ms": ms[0],
-        "runs": runs,
+        "runs": len(ms),
         "warmup": warmup,
     }
 
@@ -118,13 +149,36 @@ def machine(device: torch.device) -> dict[str, Any]:
         "cpu_count": os.cpu_count(),
     }
     if device.type == "cuda":
+        import subprocess
+
         p = torch.cuda.get_device_properties(device)
+        try:
+            driver = (
+                subprocess.run(
+                    ["nvidia-smi", "--query-gpu=driver_version", "--format=csv,noheader"],
+                    capture_output=True,
+                    text=True,
+                    timeout=10,
+                )
+                .stdout.split("\n")[0]
+                .strip()
+            )
+        except (OSError, subprocess.SubprocessError):
+            driver = "unknown (no nvidia-smi)"
         info.update(
+            driver=driver,
             cuda=torch.version.cuda,
             cudnn=torch.backends.cudnn.version(),
             gpu_memory_gib=round(p.total_memory / 2**30, 1),
+            compute_capability=f"{p.major}.{p.minor}",
             bf16=torch.cuda.is_bf16_supported(),
+            tf32_matmul=torch.backends.cuda.matmul.allow_tf32,
+            tf32_cudnn=torch.backends.cudnn.allow_tf32,
+            cudnn_benchmark=torch.backends.cudnn.benchmark,
         )
+    import sempose
+
+    info["sempose"] = f"{sempose.__version__} from {Path(sempose.__file__).parent}"
     return info
 
 
@@ -173,26 +227,30 @@ def latency(
     torch.manual_seed(0)
     model = build_model(mcfg).eval()
     amp = amp_dtype(device)
-    variants: list[tuple[str, torch.dtype | None, bool]] = [("fp32", None, False)]
+    half = str(amp).split(".")[-1] if amp is not None else None
+    fp32 = "fp32 (TF32)" if device.type == "cuda" and torch.backends.cudnn.allow_tf32 else "fp32"
+    # (name, autocast dtype, channels_last, compiled)
+    variants: list[tuple[str, torch.dtype | None, bool, bool]] = [(fp32, None, False, False)]
     if amp is not None:
-        variants.append((f"{str(amp).split('.')[-1]}+channels_last", amp, False))
+        variants += [(f"{half}", amp, False, False), (f"{half}+channels_last", amp, True, False)]
     if compiled:
-        variants = [(f"{str(amp).split('.')[-1] if amp else 'fp32'}+compile", amp, True)]
-    for name, dt, comp in variants:
+        variants = [(f"{half + '+channels_last' if half else 'fp32'}+compile", amp, amp is not None, True)]
+    budget = args.budget["compile" if compiled else "latency"] / (len(variants) + (0 if compiled else 2))
+    prefix = "sempose-tiny" if args.smoke else "sempose-r50"
+    for name, dt, cl, comp in variants:
         try:
             net = Predictor(model, device=device, amp=dt)
+            if dt is not None and not cl:  # the predictor's default under AMP is channels_last
+                net.model = net.model.to(memory_format=torch.contiguous_format)
             if comp:
                 net.model = torch.compile(net.model, dynamic=False)  # attributes stay reachable
             t0 = time.time()
             net.predict(img, K)  # first call (compilation)
             first_s = time.time() - t0
-            r = timed(lambda net=net: net.predict(img, K), device, args.warmup, args.runs)
-            out[f"sempose-r50 {name}" if not args.smoke else f"sempose-tiny {name}"] = {
-                **r,
-                "first_call_s": first_s,
-            }
+            r = timed(lambda net=net: net.predict(img, K), device, args.warmup, args.runs, budget)
+            out[f"{prefix} {name}"] = {**r, "first_call_s": first_s}
         except Exception as exc:  # a variant that does not work here is a result, not a crash
-            out[f"sempose {name}"] = {"error": f"{type(exc).__name__}: {exc}"}
+            out[f"{prefix} {name}"] = {"error": f"{type(exc).__name__}: {exc}"}
         finally:
             model = model.to(memory_format=torch.contiguous_format)
         write(args, res)
@@ -204,7 +262,7 @@ def latency(
         weights=None, weights_backbone=None, num_classes=len(mcfg.objects) + 1, min_size=h, max_size=w
     )
     fcos = fcos.eval().to(device)
-    for name, dt in [("fp32", None)] + ([(f"{str(amp).split('.')[-1]}+channels_last", amp)] if amp else []):
+    for name, dt in [(fp32, None)] + ([(f"{half}+channels_last", amp)] if amp else []):
         m = fcos.to(memory_format=torch.channels_last) if dt is not None else fcos
 
         @torch.no_grad()
@@ -218,7 +276,7 @@ def latency(
             return [{k: v.float().cpu() for k, v in d.items()} for d in o]
 
         try:
-            out[f"fcos_resnet50_fpn {name}"] = timed(run, device, args.warmup, args.runs)
+            out[f"fcos_resnet50_fpn {name}"] = timed(run, device, args.warmup, args.runs, budget)
         except Exception as exc:
             out[f"fcos_resnet50_fpn {name}"] = {"error": f"{type(exc).__name__}: {exc}"}
         write(args, res)
@@ -240,7 +298,7 @@ def render_images(
     for n in counts:
         far = n > 4
         scene = SceneConfig(
-            min_objects=1 if n > 1 else n,
+            min_objects=n,  # exactly n objects placed
             max_objects=n,
             min_depth=1500.0 if far else 600.0,
             max_depth=3500.0 if far else 1200.0,
@@ -273,7 +331,8 @@ def objects_sweep(args: argparse.Namespace, device: torch.device, res: dict[str,
     out: dict[str, Any] = {}
     res["objects"] = out
     for n, (img, K, n_gt) in images.items():
-        r = timed(lambda img=img, K=K: net.predict(img, K), device, args.warmup, args.runs)
+        budget = args.budget["objects"] / len(images)
+        r = timed(lambda img=img, K=K: net.predict(img, K), device, args.warmup, args.runs, budget)
         out[str(n)] = {**r, "objects_in_image": n_gt, "detections": len(net.predict(img, K))}
         write(args, res)
 
@@ -286,7 +345,7 @@ def loader_dataset(args: argparse.Namespace, work: Path) -> tuple[Any, Any, Any]
     from sempose.model import load_config as load_model
     from sempose.train.config import load_config
 
-    cfg = load_config(ROOT / "configs" / "ycbv.yaml", ["data.root=unused"])
+    cfg = load_config(CONFIGS / "ycbv.yaml", ["data.root=unused"])
     if args.dataset_root:
         root, split_name = Path(args.dataset_root), args.split
         objects = None
@@ -299,12 +358,13 @@ def loader_dataset(args: argparse.Namespace, work: Path) -> tuple[Any, Any, Any]
         cam = CameraSpec(
             width=w, height=h, fx=YCBV_K[0] * s, fy=YCBV_K[1] * s, cx=YCBV_K[2] * s, cy=YCBV_K[3] * s
         )
-        n = 2 if args.smoke else args.loader_images
+        n = 4 if args.smoke else args.loader_images
         root = generate(
             work / "loader",
             SynthConfig(
                 train_images=n,
                 test_images=0,
+                images_per_scene=n // 2,  # two scenes: the second validates `sempose train`
                 target_faces=300 if args.smoke else 3000,
                 workers=max(1, min(8, os.cpu_count() or 1)),
                 camera=cam,
@@ -320,6 +380,7 @@ def loader_dataset(args: argparse.Namespace, work: Path) -> tuple[Any, Any, Any]
     if args.smoke:
         overrides.update(SMOKE_MODEL)
     mcfg = load_model(cfg.model, {**cfg.model_overrides, **overrides})
+    args.dataset = (Path(root), split_name, objects)
     split = BopDataset(root).split(split_name)
     ds = BopTrainDataset(
         [(split, 1.0)],
@@ -334,38 +395,53 @@ def loader_dataset(args: argparse.Namespace, work: Path) -> tuple[Any, Any, Any]
 
 
 def loader(args: argparse.Namespace, res: dict[str, Any], ds: Any) -> None:
+    """Images/s of one worker as the trainer's workers run (one torch, OpenCV and core thread
+    each), then of ``--workers`` workers."""
+    import cv2
     from torch.utils.data import DataLoader
 
     from sempose.data.dataset import collate
     from sempose.train.trainer import _worker_init
 
     n = len(ds)
-    m = min(n, 2 if args.smoke else 48)
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # as one worker
-    ds[(0, 1)]
-    t0 = time.perf_counter()
-    for i in range(m):
-        ds[(i % n, i + 7)]
-    per_worker = m / (time.perf_counter() - t0)
-    torch.set_num_threads(threads)
+    t_end = time.perf_counter() + args.budget["loader"] / 2
+    threads, cv_threads = torch.get_num_threads(), cv2.getNumThreads()
+    kwargs = ds.assign_kwargs
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
+    ds.assign_kwargs = {**(kwargs or {}), "num_threads": 1}  # the visibility maps' core threads too
+    try:
+        ds[(0, 1)]
+        t0 = time.perf_counter()
+        m = 0
+        while m < (2 if args.smoke else 48) and (m == 0 or time.perf_counter() < t_end):
+            ds[(m % n, m + 7)]
+            m += 1
+        per_worker = m / (time.perf_counter() - t0)
+    finally:
+        torch.set_num_threads(threads)
+        cv2.setNumThreads(cv_threads)
+        ds.assign_kwargs = kwargs
     out: dict[str, Any] = {
         "images_per_s_per_worker": per_worker,
+        "threads_per_worker": 1,
         "images": m,
         "image_size": [ds.width, ds.height],
     }
     res["loader"] = out
     write(args, res)
-    workers = 0 if args.smoke else args.workers  # smoke: in-process (no worker start-up in the tests)
-    keys = [(i % n, 1000 + i) for i in range(4 * m)]
+    if args.smoke:
+        return  # no worker processes in the test suite (their start-up alone takes seconds)
+    workers = args.workers
+    keys = [(i % n, 1000 + i) for i in range(max(4 * workers, 32))]
     dl = DataLoader(
         ds,
         batch_size=2,
         sampler=keys,
         num_workers=workers,
         collate_fn=collate,
-        worker_init_fn=_worker_init if workers > 0 else None,
-        multiprocessing_context="spawn" if workers > 0 else None,
+        worker_init_fn=_worker_init,
+        multiprocessing_context="spawn",
     )
     it = iter(dl)
     next(it)  # worker start-up excluded
@@ -373,66 +449,245 @@ def loader(args: argparse.Namespace, res: dict[str, Any], ds: Any) -> None:
     seen = 0
     for b in it:
         seen += len(b["images"])
-    out[f"images_per_s_{max(workers, 1)}_workers"] = seen / max(time.perf_counter() - t0, 1e-9)
+    out[f"images_per_s_{workers}_workers"] = seen / max(time.perf_counter() - t0, 1e-9)
     out["workers"] = workers
     write(args, res)
 
 
+def paper_steps() -> dict[str, int]:
+    """Total steps of the shipped GPU recipes (one process), from their files."""
+    from sempose.train.config import load_config
+
+    out = {}
+    for name in ("ycbv", "lmo", "ycbv-short"):
+        cfg = load_config(CONFIGS / f"{name}.yaml", ["data.root=unused"])
+        sc = cfg.schedule
+        epoch = cfg.data.epoch_size or 0
+        out[name] = sc.iterations if sc.iterations is not None else sc.epochs * (epoch // sc.batch_size)
+    return out
+
+
+def train_cli(args: argparse.Namespace, device: torch.device, res: dict[str, Any]) -> None:
+    """100 steps of the real ``sempose train --config configs/ycbv.yaml`` in a subprocess."""
+    import subprocess
+
+    root, split, objects = args.dataset
+    out_dir = Path(args.out) / "train_run"
+    steps = 4 if args.smoke else 100
+    sets = [
+        f"data.root={root}",
+        f"data.train=[{{split: {split}, ratio: 1.0}}]",
+        "data.epoch_size=null",
+        f"data.val.split={split}",
+        "data.val.scenes=[1]",
+        f"data.val.max_images={2 if args.smoke else 20}",
+        f"data.num_workers={0 if args.smoke else args.workers}",
+        "model_overrides.backbone.weights=null",
+        "model_overrides.backbone.norm=frozen_bn",  # the recipe's architecture without the file
+        "model_overrides.backbone.frozen_stages=2",
+        f"schedule.iterations={steps}",
+        f"schedule.val_every={steps}",
+        f"schedule.ckpt_every={steps // 2}",
+        f"schedule.log_every={max(1, steps // 4)}",
+        f"schedule.device={device.type}",
+    ]
+    if objects is not None:
+        sets.append(f"model_overrides.objects=[{','.join(map(str, objects))}]")
+    if args.smoke:
+        sets += [f"model_overrides.{k}={json.dumps(v)}" for k, v in _flat(SMOKE_MODEL).items()]
+        sets += ["schedule.batch_size=2", "data.val.batch_size=2", "schedule.threads=1"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "sempose.cli",
+        "train",
+        "--config",
+        str(CONFIGS / "ycbv.yaml"),
+        "--out",
+        str(out_dir),
+    ]
+    cmd += [a for kv in sets for a in ("--set", kv)]
+    t0 = time.time()
+    out: dict[str, Any] = {"command": " ".join(cmd[1:]), "steps": steps}
+    res["train"] = out
+    try:
+        proc = subprocess.run(
+            cmd,
+            capture_output=True,
+            text=True,
+            timeout=args.budget["train"],
+            env={**os.environ, "PYTHONPATH": _pythonpath()},
+        )
+        out["rc"] = proc.returncode
+        out["stderr_tail"] = proc.stderr[-1500:]
+    except subprocess.TimeoutExpired as exc:
+        out["rc"] = None
+        out["error"] = f"past its budget of {args.budget['train']:g} s"
+        out["stderr_tail"] = (
+            (exc.stderr or b"")[-1500:].decode(errors="replace")
+            if isinstance(exc.stderr, bytes)
+            else str(exc.stderr)[-1500:]
+        )
+    out["wall_s"] = time.time() - t0
+    recs = []
+    log = out_dir / "metrics.jsonl"
+    if log.is_file():
+        recs = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+    train = [r for r in recs if r.get("kind") == "train"]
+    val = [r for r in recs if r.get("kind") == "val"]
+    out["checkpoint"] = (out_dir / "latest.pt").is_file()
+    out["validations"] = len(val)
+    if val:
+        out["val_time_s"] = val[-1].get("val_time_s")
+    if train:
+        out["images_per_s"] = train[-1].get("images_per_s")
+        out["final_loss"] = train[-1].get("loss")
+    proj = next((r["projected_total_h"] for r in reversed(train) if "projected_total_h" in r), None)
+    if proj is not None:
+        s_step = proj * 3600.0 / steps  # the trainer's own projection: its measured s/step
+        out["s_per_step"] = s_step
+        out["projected_h"] = {name: n * s_step / 3600.0 for name, n in paper_steps().items()}
+    if out.get("rc") not in (0, None):
+        res["errors"].append(f"train: sempose train exited with {out['rc']}")
+
+
+def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def _pythonpath() -> str:
+    """The subprocesses import the same sempose as this process."""
+    import sempose
+
+    here = str(Path(sempose.__file__).resolve().parents[1])
+    return os.pathsep.join([here, *(p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p)])
+
+
+def convergence(args: argparse.Namespace, device: torch.device, res: dict[str, Any]) -> None:
+    """A short ``sempose demo`` on this device, scored on its test split."""
+    import subprocess
+
+    out_dir = Path(args.out) / "demo_run"
+    minutes = 3.0
+    if args.smoke:  # the demo's own tests run it on the CPU; minutes, not seconds
+        res["convergence"] = {"skipped": "--smoke", "minutes": minutes}
+        return
+    cmd = [sys.executable, "-m", "sempose.cli", "demo", "--minutes", str(minutes), "--out", str(out_dir)]
+    cmd += ["--no-progress", "--set", f"schedule.device={device.type}"]
+    out: dict[str, Any] = {"command": " ".join(cmd[1:]), "minutes": minutes}
+    res["convergence"] = out
+    t0 = time.time()
+    try:
+        proc = subprocess.run(
+            cmd,
+            capture_output=True,
+            text=True,
+            timeout=args.budget["convergence"],
+            env={**os.environ, "PYTHONPATH": _pythonpath()},
+        )
+        out["rc"] = proc.returncode
+        out["stdout_tail"] = proc.stdout[-2500:]
+        if proc.returncode != 0:
+            out["stderr_tail"] = proc.stderr[-1500:]
+            res["errors"].append(f"convergence: sempose demo exited with {proc.returncode}")
+    except subprocess.TimeoutExpired:
+        out["error"] = f"past its budget of {args.budget['convergence']:g} s"
+    out["wall_s"] = time.time() - t0
+    metrics = out_dir / "eval" / "metrics.json"
+    if metrics.is_file():
+        m = json.loads(metrics.read_text())
+        out["overall"] = {k: v for k, v in m.get("overall", {}).items() if isinstance(v, int | float)}
+    out["cpu_reference"] = (
+        "docs/performance.md (the CPU demo's numbers) and the demo's targets in stdout_tail"
+    )
+
+
 def train_step(
-    args: argparse.Namespace, device: torch.device, res: dict[str, Any], ds: Any, mcfg: Any
+    args: argparse.Namespace,
+    device: torch.device,
+    res: dict[str, Any],
+    ds: Any,
+    mcfg: Any,
+    compiled: bool = False,
 ) -> None:
+    """The step alone on one batch: fp32 / bf16 / bf16 + channels_last (``compiled``: only the
+    ``torch.compile`` variant), fused AdamW, clipping; median time and peak memory."""
     from sempose.data.dataset import collate
     from sempose.model import build_model
+    from sempose.train.batch import pack_batch
     from sempose.train.trainer import sempose_step
 
     bs = 2 if args.smoke else 16
     n = len(ds)
-    batch = collate([ds[(i % n, 100 + i)] for i in range(bs)])
-    out: dict[str, Any] = {"batch": bs, "input": f"{mcfg.input_size[0]}x{mcfg.input_size[1]}"}
-    res["train_step"] = out
-    modes: list[tuple[str, torch.dtype | None]] = [("fp32", None)]
-    if device.type == "cuda":
-        modes = [("bf16", torch.bfloat16)] if torch.cuda.is_bf16_supported() else []
-        modes.append(("fp16+GradScaler", torch.float16))
-    for name, dt in modes:
+    pin = device.type == "cuda"
+    batch = pack_batch(collate([ds[(i % n, 100 + i)] for i in range(bs)]), pin=pin)
+    out: dict[str, Any] = res.setdefault(
+        "train_step", {"batch": bs, "input": f"{mcfg.input_size[0]}x{mcfg.input_size[1]}"}
+    )
+    amp = amp_dtype(device)
+    half = str(amp).split(".")[-1] if amp is not None else None
+    # (name, autocast dtype, channels_last, compiled)
+    modes: list[tuple[str, torch.dtype | None, bool, bool]] = [
+        ("fp32 (TF32)" if pin else "fp32", None, False, False)
+    ]
+    if amp is not None:
+        modes += [(half or "", amp, False, False), (f"{half}+channels_last", amp, True, False)]
+    if compiled:
+        modes = [(f"{half + '+channels_last' if half else 'fp32'}+compile", amp, amp is not None, True)]
+    budget = args.budget["compile" if compiled else "steps"] / len(modes)
+    for name, dt, cl, comp in modes:
         try:
             torch.manual_seed(0)
             model = build_model(mcfg).to(device).train()
-            cl = device.type == "cuda"
             if cl:
                 model = model.to(memory_format=torch.channels_last)
             model._sempose_channels_last = cl  # type: ignore[assignment]
             params = [p for p in model.parameters() if p.requires_grad]
             opt = torch.optim.AdamW(params, lr=1e-4, weight_decay=5e-4, fused=device.type in ("cpu", "cuda"))
             scaler = torch.amp.GradScaler(device.type, enabled=dt == torch.float16)
+            run_model: Any = torch.compile(model) if comp else model
+            if comp:
+                run_model._sempose_channels_last = cl
 
             def step(
-                model: Any = model, opt: Any = opt, scaler: Any = scaler, dt: Any = dt, params: Any = params
-            ) -> float:
+                run_model: Any = run_model,
+                opt: Any = opt,
+                scaler: Any = scaler,
+                dt: Any = dt,
+                params: Any = params,
+            ) -> torch.Tensor:
                 opt.zero_grad(set_to_none=True)
-                if dt is None:
-                    losses = sempose_step(model, batch, device)
-                else:
-                    with torch.autocast(device_type=device.type, dtype=dt):
-                        losses = sempose_step(model, batch, device)
+                with torch.autocast(
+                    device_type=device.type, dtype=dt or torch.float32, enabled=dt is not None
+                ):
+                    losses = sempose_step(run_model, batch, device)
                 scaler.scale(losses["loss"]).backward()
                 scaler.unscale_(opt)
                 torch.nn.utils.clip_grad_norm_(params, 35.0)
                 scaler.step(opt)
                 scaler.update()
-                return float(losses["loss"].detach())
+                return losses["loss"].detach()
 
             if device.type == "cuda":
                 torch.cuda.reset_peak_memory_stats(device)
-            r = timed(step, device, 0 if args.smoke else 3, args.train_steps)
+            t0 = time.time()
+            step()  # first step (cuDNN autotuning, compilation)
+            first_s = time.time() - t0
+            r = timed(step, device, 0 if args.smoke else 2, args.train_steps, budget)
+            r["first_step_s"] = first_s
             r["s_per_step"] = r["median_ms"] / 1e3
             r["images_per_s"] = bs / r["s_per_step"]
-            r["loss_finite"] = math.isfinite(step())
+            r["loss_finite"] = math.isfinite(float(step()))
             if device.type == "cuda":
                 r["peak_memory_gib"] = torch.cuda.max_memory_allocated(device) / 2**30
-                r["grad_scale"] = scaler.get_scale() if scaler.is_enabled() else None
             out[name] = r
-            del model, opt
+            del model, opt, run_model
             if device.type == "cuda":
                 torch.cuda.empty_cache()
         except Exception as exc:
@@ -441,14 +696,20 @@ def train_step(
 
 
 def projections(res: dict[str, Any]) -> None:
-    """Workers one measured step needs, and the recipe's 150,000 steps at the measured step time."""
+    """Wall time of the shipped recipes at the measured step time (``sempose train``'s own where
+    it ran, else the fastest step variant), and the workers one such step needs."""
     ts = res.get("train_step", {})
     steps = [v["s_per_step"] for v in ts.values() if isinstance(v, dict) and "s_per_step" in v]
-    per_worker = res.get("loader", {}).get("images_per_s_per_worker")
-    if not steps:
+    s = res.get("train", {}).get("s_per_step")
+    source = "sempose train (loader, logging and checkpoint included)"
+    if s is None and steps:
+        s, source = min(steps), "fastest step variant (one batch, no loader)"
+    if s is None:
         return
-    s = min(steps)
-    p: dict[str, Any] = {"s_per_step": s, "recipe_steps": 150_000, "recipe_hours": 150_000 * s / 3600.0}
+    p: dict[str, Any] = {"s_per_step": s, "from": source}
+    p.update({f"{name}_steps": n for name, n in paper_steps().items()})
+    p.update({f"{name}_hours": n * s / 3600.0 for name, n in paper_steps().items()})
+    per_worker = res.get("loader", {}).get("images_per_s_per_worker")
     if per_worker:
         p["workers_needed"] = math.ceil(ts.get("batch", 16) / s / per_worker)
     res["projection"] = p
@@ -463,9 +724,10 @@ def markdown(res: dict[str, Any]) -> str:
     lines = [
         f"# GPU check ({'smoke, numbers meaningless' if res.get('smoke') else 'full'})",
         "",
-        f"Machine: {m.get('device')}; CPU {m.get('cpu')} ({m.get('cpu_count')} cores); "
-        f"torch {m.get('torch')}, CUDA {m.get('cuda')}. Command: `{res.get('command')}`. "
-        f"Wall time {res.get('wall_s', 0):.0f} s.",
+        f"Machine: {m.get('device')}; driver {m.get('driver')}; CPU {m.get('cpu')} ({m.get('cpu_count')} "
+        f"cores); torch {m.get('torch')}, CUDA {m.get('cuda')}, cuDNN {m.get('cudnn')}; TF32 matmul "
+        f"{m.get('tf32_matmul')}, cuDNN {m.get('tf32_cudnn')}; sempose {m.get('sempose')}. "
+        f"Command: `{res.get('command')}`. Wall time {res.get('wall_s', 0):.0f} s.",
         "",
     ]
 
@@ -515,6 +777,25 @@ def markdown(res: dict[str, Any]) -> str:
                     gib = v.get("peak_memory_gib", float("nan"))
                     lines.append(f"| {k} | {v['s_per_step']:.3f} | {v['images_per_s']:.1f} | {gib:.1f} |")
         lines.append("")
+    tr = res.get("train", {})
+    if tr:
+        lines += [f"## `sempose train`, {tr.get('steps')} steps of configs/ycbv.yaml (synthetic set)", ""]
+        for k in (
+            "rc",
+            "wall_s",
+            "s_per_step",
+            "images_per_s",
+            "validations",
+            "val_time_s",
+            "checkpoint",
+            "error",
+        ):
+            if k in tr:
+                v = tr[k]
+                lines.append(f"- {k}: {v:.3f}" if isinstance(v, float) else f"- {k}: {v}")
+        for name, h in tr.get("projected_h", {}).items():
+            lines.append(f"- projected wall time of configs/{name}.yaml: {h:.1f} h")
+        lines.append("")
     ld = res.get("loader", {})
     if ld:
         lines += ["## Data loader (configs/ycbv.yaml pipeline)", ""]
@@ -525,6 +806,17 @@ def markdown(res: dict[str, Any]) -> str:
         lines += ["## Projection", ""]
         lines += [f"- {k}: {v:.3f}" if isinstance(v, float) else f"- {k}: {v}" for k, v in pr.items()]
         lines.append("")
+    cv = res.get("convergence", {})
+    if cv:
+        lines += [f"## Convergence: `sempose demo` for {cv.get('minutes')} min on this device", ""]
+        for k in ("rc", "wall_s", "error"):
+            if k in cv:
+                lines.append(f"- {k}: {cv[k]:.1f}" if isinstance(cv[k], float) else f"- {k}: {cv[k]}")
+        for k, v in cv.get("overall", {}).items():
+            lines.append(f"- {k}: {v:.2f}" if isinstance(v, float) else f"- {k}: {v}")
+        lines += [f"- CPU reference: {cv.get('cpu_reference')}", ""]
+        if cv.get("stdout_tail"):
+            lines += ["```", cv["stdout_tail"].strip()[-1500:], "```", ""]
     if res.get("errors"):
         lines += ["## Errors", ""] + [f"- {e}" for e in res["errors"]]
     if res.get("skipped"):
@@ -568,12 +860,16 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--split", default="train_pbr", help="its split (train_pbr)")
     ap.add_argument(
-        "--budget-s",
+        "--budget-scale",
         type=float,
-        default=420.0,
-        help="start no section after this many seconds (420: the check fits 8 minutes)",
+        default=1.0,
+        help="multiply every section's time budget (SECTION_BUDGET_S) by this (1)",
     )
-    ap.add_argument("--sections", default="latency,objects,loader,train", help="comma-separated subset")
+    ap.add_argument(
+        "--sections",
+        default="latency,objects,train,steps,loader,compile,convergence",
+        help="comma-separated subset (all by default)",
+    )
     args = ap.parse_args(argv)
     if args.runs is None:
         args.runs = 1 if args.smoke else 200
@@ -586,7 +882,7 @@ def main(argv: list[str] | None = None) -> int:
     if not args.smoke and args.runs < 100:
         print("gpu_check: fewer than 100 runs per latency; medians need >= 100", file=sys.stderr)
     if args.smoke:
-        args.device, args.compile = "cpu", False
+        args.device, args.compile = "cpu", False  # compiling takes minutes on the CPU
         torch.set_num_threads(1)  # tiny tensors; the test machine's cores are shared
     if args.device == "auto":
         args.device = "cuda" if torch.cuda.is_available() else "cpu"
@@ -596,6 +892,9 @@ def main(argv: list[str] | None = None) -> int:
     if device.type == "cuda":
         torch.backends.cudnn.benchmark = True
     sections = {s.strip() for s in args.sections.split(",") if s.strip()}
+    args.budget = {
+        k: (SMOKE_BUDGET_S if args.smoke else v * args.budget_scale) for k, v in SECTION_BUDGET_S.items()
+    }
     res: dict[str, Any] = {
         "_t0": time.time(),
         "smoke": args.smoke,
@@ -604,6 +903,8 @@ def main(argv: list[str] | None = None) -> int:
         ),
         "machine": machine(device),
         "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+        "budget_s": args.budget,
+        "section_s": {},
         "errors": [],
     }
     write(args, res)
@@ -615,7 +916,7 @@ def main(argv: list[str] | None = None) -> int:
             steps.append(("latency", lambda: latency(args, device, res)))
         if "objects" in sections:
             steps.append(("objects", lambda: objects_sweep(args, device, res, work)))
-        if sections & {"loader", "train"}:
+        if sections & {"loader", "train", "steps", "compile"}:
 
             def dataset() -> None:
                 nonlocal ds, mcfg
@@ -623,24 +924,27 @@ def main(argv: list[str] | None = None) -> int:
 
             steps.append(("dataset", dataset))
         if "train" in sections:
-            steps.append(("train", lambda: train_step(args, device, res, ds, mcfg)))
+            steps.append(("train", lambda: train_cli(args, device, res)))
+        if "steps" in sections:
+            steps.append(("steps", lambda: train_step(args, device, res, ds, mcfg)))
         if "loader" in sections:
             steps.append(("loader", lambda: loader(args, res, ds)))
-        if "latency" in sections and args.compile:
+        if "compile" in sections and args.compile:
             steps.append(("compile", lambda: latency(args, device, res, compiled=True)))
+            steps.append(("compile", lambda: train_step(args, device, res, ds, mcfg, compiled=True)))
+        if "convergence" in sections:
+            steps.append(("convergence", lambda: convergence(args, device, res)))
         for name, fn in steps:
-            if name in ("train", "loader") and ds is None:
+            if name in ("train", "steps", "loader") and ds is None:
                 continue  # the dataset failed (its error is recorded)
-            if time.time() - res["_t0"] > args.budget_s:
-                res["skipped"] = [*res.get("skipped", []), f"{name} (past --budget-s {args.budget_s:g})"]
-                continue
+            t0 = time.time()
             try:
                 fn()
             except Exception as exc:
                 res["errors"].append(f"{name}: {type(exc).__name__}: {exc}")
+            res["section_s"][name] = res["section_s"].get(name, 0.0) + time.time() - t0
+            projections(res)
             write(args, res)
-        projections(res)
-        write(args, res)
     print(markdown(res))
     print(f"gpu_check: wrote {args.out / 'gpu_check.json'} and {args.out / 'gpu_check.md'}")
     return 1 if res["errors"] else 0
