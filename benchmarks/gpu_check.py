@@ -3,7 +3,7 @@
     python benchmarks/gpu_check.py --out runs/gpu_check             # on the GPU machine
     python benchmarks/gpu_check.py --smoke --out /tmp/gpu_check     # tiny sizes on the CPU (tests)
 
-It needs only the installed ``sempose`` wheel and torch, torchvision, numpy, opencv, trimesh,
+It needs only the installed ``sempose`` wheel and torch, torchvision, numpy, scipy, opencv, trimesh,
 pyyaml, tqdm, safetensors: no Rust toolchain, no checkout ``.venv`` (the README, "Training on
 YCB-V / LM-O", says how to install the wheel beside an existing CUDA torch;
 ``scripts/gpu_check_from_wheel.sh`` does it in a fresh venv). ``configs/`` is read from beside this

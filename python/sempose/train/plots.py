@@ -13,12 +13,16 @@ from sempose import atomic
 def plot_curves(
     history: Sequence[Mapping[str, Any]], path: Path, val_key: str = "add_or_adds_recall_0.1d"
 ) -> None:
-    """Train loss (log scale) and the validation metric against steps, written atomically."""
+    """Train loss (log scale) and the validation metric against steps, written atomically;
+    nothing where matplotlib is not installed (the GPU check runs beside a bare CUDA torch)."""
     train = [(r["step"], r["loss"]) for r in history if r.get("kind") == "train" and "loss" in r]
     val = [(r["step"], r[val_key]) for r in history if r.get("kind") == "val" and val_key in r]
     if not train and not val:
         return
-    import matplotlib
+    try:
+        import matplotlib
+    except ImportError:  # a bare CUDA torch image: metrics.jsonl holds the same numbers
+        return
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
