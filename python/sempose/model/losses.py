@@ -283,7 +283,10 @@ class SEMPoseLoss:
         losses: dict[str, Tensor] = {"loss_cls": self.cfg.cls * loss_cls}
         trans_keys = ("loss_trans",) if self.cfg.translation == "joint" else ("loss_trans_xy", "loss_trans_z")
         if num_pos == 0:
-            zero = sum(outputs[k].sum() for k in ("bbox_regression", "rotation", "translation")) * 0.0
+            zero = (
+                torch.stack([outputs[k].sum() for k in ("bbox_regression", "rotation", "translation")]).sum()
+                * 0.0
+            )
             for key in ("loss_box", "loss_rot", *trans_keys):
                 losses[key] = zero
             losses["loss"] = sum(losses.values())  # type: ignore[assignment]
