@@ -68,15 +68,16 @@ CONFIGS = ROOT / "configs"
 #: Seconds each section may take on one H100 (the sum stays under 8 minutes).
 SECTION_BUDGET_S = {
     "machine": 5.0,
-    "latency": 60.0,
-    "objects": 40.0,
-    "dataset": 40.0,
-    "train": 120.0,
-    "steps": 45.0,
-    "loader": 30.0,
-    "compile": 60.0,
-    "convergence": 200.0,
+    "latency": 45.0,
+    "objects": 25.0,
+    "dataset": 25.0,
+    "train": 100.0,
+    "steps": 35.0,
+    "loader": 20.0,
+    "compile": 35.0,
+    "convergence": 190.0,  # the demo's own 3-minute budget, plus its start
 }
+assert sum(SECTION_BUDGET_S.values()) <= 480.0
 SMOKE_BUDGET_S = 60.0
 
 #: YCB-V's camera (BOP camera_uw.json) at 640x480.
