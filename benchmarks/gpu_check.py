@@ -333,8 +333,9 @@ def objects_sweep(args: argparse.Namespace, device: torch.device, res: dict[str,
     res["objects"] = out
     for n, (img, K, n_gt) in images.items():
         budget = args.budget["objects"] / len(images)
-        r = timed(lambda img=img, K=K: net.predict(img, K), device, args.warmup, args.runs, budget)
-        out[str(n)] = {**r, "objects_in_image": n_gt, "detections": len(net.predict(img, K))}
+        # raw: every top-k candidate decoded (the final-detection filter would hide the worst case)
+        r = timed(lambda img=img, K=K: net.predict(img, K, raw=True), device, args.warmup, args.runs, budget)
+        out[str(n)] = {**r, "objects_in_image": n_gt, "detections": len(net.predict(img, K, raw=True))}
         write(args, res)
 
 
