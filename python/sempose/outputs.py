@@ -25,6 +25,7 @@ import json
 import os
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 from sempose import atomic
 from sempose.errors import InvalidInputError
@@ -84,7 +85,7 @@ def check_output_file(
     return path
 
 
-def read_manifest(folder: str | os.PathLike[str]) -> dict[str, object] | None:
+def read_manifest(folder: str | os.PathLike[str]) -> dict[str, Any] | None:
     """The manifest of ``folder`` (see :data:`MANIFEST`), or ``None`` when there is none or it
     cannot be read (then the folder is not ours)."""
     path = Path(folder) / MANIFEST
@@ -130,13 +131,13 @@ def _inside(root: Path, rel: str) -> Path | None:
     return root / rel
 
 
-def _delete_listed(root: Path, manifest: dict[str, object]) -> None:
+def _delete_listed(root: Path, manifest: dict[str, Any]) -> None:
     """Deletes the files the manifest lists, then its folders that are left empty."""
-    for rel in manifest.get("files", []):  # type: ignore[union-attr]
+    for rel in manifest.get("files", []):
         p = _inside(root, str(rel))
         if p is not None and not p.is_symlink() and p.is_file() and not _crosses_link(root, p):
             p.unlink()
-    dirs = [str(d) for d in manifest.get("dirs", [])]  # type: ignore[union-attr]
+    dirs = [str(d) for d in manifest.get("dirs", [])]
     for rel in sorted(dirs, key=lambda d: -len(Path(d).parts)):
         p = _inside(root, rel)
         if p is not None and p.is_dir() and not p.is_symlink() and not _crosses_link(root, p):
@@ -250,7 +251,7 @@ def claim(
                 )
             if manifest is not None:
                 _delete_listed(root, manifest)
-            listed = set(map(str, manifest.get("files", []))) if manifest else set()  # type: ignore[call-overload]
+            listed = set(map(str, manifest.get("files", []))) if manifest else set()
             theirs = [n for n in names if (root / n).exists() and not _only_listed(root, n, listed)]
             if theirs and not ours:
                 raise InvalidInputError(
@@ -259,8 +260,8 @@ def claim(
                 )
             files, dirs, _ = _walk(root)
         elif ours and manifest is not None:
-            kept = [str(f) for f in manifest.get("files", [])]  # type: ignore[union-attr]
-            kept_dirs = [str(d) for d in manifest.get("dirs", [])]  # type: ignore[union-attr]
+            kept = [str(f) for f in manifest.get("files", [])]
+            kept_dirs = [str(d) for d in manifest.get("dirs", [])]
         c = Claim(root, command, files, dirs, kept, kept_dirs)
         try:
             yield c

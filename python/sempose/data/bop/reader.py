@@ -55,6 +55,7 @@ def _stack(values: list[Any], n: int, path: Path, where: Any) -> npt.NDArray[np.
     item is reported through :func:`floats` (``where(i)`` names item ``i``)."""
     if not values:
         return np.zeros((0, n), np.float64)
+    arr: np.ndarray | None
     try:
         arr = np.asarray(values)
         # numbers only: numpy would also parse strings ("1.5") into floats
