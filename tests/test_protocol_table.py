@@ -56,12 +56,17 @@ def test_training_config_of_each_dataset_agrees_with_the_table(name):
 
 
 def test_every_bop_config_is_in_the_table():
-    """A config named after a BOP dataset has a row (configs/synth-cpu.yaml is not one)."""
+    """A config for a BOP dataset is named after its row, or is a variant of it (``ycbv-short``)
+    with the same objects; any other config (configs/synth-cpu.yaml) trains no BOP object set."""
     names = {p.stem for p in (ROOT / "configs").glob("*.yaml")}
     assert set(DATASETS) <= names
     for stem in names - set(DATASETS):
         objs = _yaml(ROOT / "configs" / f"{stem}.yaml").get("model_overrides", {}).get("objects")
-        assert not any(objs == list(d.obj_ids) for d in DATASETS.values()), stem
+        base = stem.split("-")[0]
+        if base in DATASETS:
+            assert objs is None or objs == list(DATASETS[base].obj_ids), stem
+        else:
+            assert not any(objs == list(d.obj_ids) for d in DATASETS.values()), stem
 
 
 def test_the_paper_model_defaults_to_the_ycbv_objects():
