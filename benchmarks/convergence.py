@@ -298,13 +298,15 @@ def cmd_run(a: argparse.Namespace) -> None:
 def record(out: Path, name: str, d: dict[str, Any], res: Any, wall: float, cpu: float,
            a: argparse.Namespace, extra: dict[str, Any] | None = None) -> None:  # fmt: skip
     """``docs/convergence/<name>.json``: the config, the outcome and every log record."""
-    import platform
+    import torch
+
+    from sempose.device import device_name
 
     recs = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines() if x.strip()]
     prev = RECORDS / f"{name}.json"
     sessions = json.loads(prev.read_text()).get("sessions", []) if prev.is_file() else []
     sessions.append({"wall_s": wall, "cpu_s": cpu, "status": res.status, "step": res.step,
-                     "cpu": platform.processor() or platform.machine(), "threads": a.threads,
+                     "cpu": device_name(torch.device("cpu")), "threads": a.threads,
                      "date": time.strftime("%Y-%m-%d %H:%M")})  # fmt: skip
     RECORDS.mkdir(parents=True, exist_ok=True)
     doc = {"name": name, "command": " ".join(sys.argv), "config": d, "status": res.status,
@@ -315,6 +317,66 @@ def record(out: Path, name: str, d: dict[str, Any], res: Any, wall: float, cpu: 
 
     atomic.write_text(prev, json.dumps(doc, indent=1) + "\n")
     print(f"wrote {prev}", file=sys.stderr)
+
+
+def curve_table(doc: dict[str, Any]) -> str:
+    """Markdown table of a record's validation curve (per object: median re °, |Δz|/z %)."""
+    objs = [int(k[len("re_med_"):]) for k in doc["val"][0] if k.startswith("re_med_")] if doc["val"] else []
+    head = ["step", "CPU min", "ADD(-S) 0.1d", "AUC ADD-S"] + [f"re / dz obj {o}" for o in objs]
+    rows = ["| " + " | ".join(head) + " |", "|" + "---:|" * len(head)]
+    for r in doc["val"]:
+        cells = [str(r["step"]), f"{r['cpu_s'] / 60:.0f}", f"{r['add_or_adds_recall_0.1d']:.1f}",
+                 f"{r['auc_adds_vocap']:.1f}"]  # fmt: skip
+        for o in objs:
+            re, dz = r.get(f"re_med_{o}"), r.get(f"dz_med_{o}")
+            ok = isinstance(re, float) and math.isfinite(re) and isinstance(dz, float) and math.isfinite(dz)
+            cells.append(f"{re:.2f}° / {100 * dz:.2f} %" if ok else "-")
+        rows.append("| " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
+def plot_curves(doc: dict[str, Any], path: Path) -> None:
+    """Three panels over the steps: ADD(-S) 0.1d and AUC ADD-S; per-object median rotation
+    error; per-object median relative depth error (log scales)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    val = doc["val"]
+    steps = [r["step"] for r in val]
+    objs = [int(k[len("re_med_"):]) for k in val[0] if k.startswith("re_med_")]
+    fig, ax = plt.subplots(1, 3, figsize=(13, 3.6))
+    ax[0].plot(steps, [r["add_or_adds_recall_0.1d"] for r in val], "o-", label="ADD(-S) 0.1d (%)")
+    ax[0].plot(steps, [r["auc_adds_vocap"] for r in val], "s-", label="AUC ADD-S")
+    ax[0].set_ylim(0, 100)
+    ax[0].legend()
+    for o in objs:
+        style = "--" if o not in ASYMMETRIC else "-"
+        ax[1].semilogy(steps, [r[f"re_med_{o}"] for r in val], style, marker="o", label=f"obj {o}")
+        ax[2].semilogy(steps, [100 * r[f"dz_med_{o}"] for r in val], style, marker="o", label=f"obj {o}")
+    ax[1].set_title("median rotation error (deg)")
+    ax[2].set_title("median |dz| / z (%)")
+    for a in ax:
+        a.set_xlabel("step")
+        a.grid(alpha=0.3)
+    ax[1].legend(fontsize=7)
+    fig.suptitle(f"{doc['name']} ({doc['step']} steps)")
+    fig.tight_layout()
+    from sempose import atomic
+
+    with atomic.open_atomic(path) as fh:
+        fig.savefig(fh, format="png", dpi=90)
+    plt.close(fig)
+
+
+def cmd_summary(a: argparse.Namespace) -> None:
+    for f in sorted(RECORDS.glob("*.json")):
+        doc = json.loads(f.read_text())
+        if not doc.get("val"):
+            continue
+        plot_curves(doc, f.with_suffix(".png"))
+        print(f"## {doc['name']}\n\n{curve_table(doc)}\n")
 
 
 def main(argv: Sequence[str] | None = None) -> None:
@@ -337,8 +399,9 @@ def main(argv: Sequence[str] | None = None) -> None:
         q.add_argument("--threads", type=int, default=1)
         q.add_argument("--resume", action="store_true")
         q.add_argument("--set", action="append", default=[], help="key=value override of the config")
+    sub.add_parser("summary")
     a = p.parse_args(argv)
-    {"overfit": cmd_overfit, "run": cmd_run}[a.cmd](a)
+    {"overfit": cmd_overfit, "run": cmd_run, "summary": cmd_summary}[a.cmd](a)
 
 
 if __name__ == "__main__":
