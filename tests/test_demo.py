@@ -87,7 +87,24 @@ def test_demo_training_follows_the_plan(demo_run):
     assert vals[0]["minutes"] <= vals[1]["minutes"]
     assert max(r["step"] for r in recs if r["kind"] == "train") == 4
     state = json.loads((out / "demo_state.json").read_text())
-    assert set(state) >= {"data", "preprocess", "train", "predict", "eval"}
+    assert set(state) >= {"data", "preprocess", "train", "predict", "eval", "chain"}
+    # the learning curve: the held-out last training scene (6 scenes of one image), not the test split
+    assert plan["validation"].startswith("held-out training scene 5 of train_pbr")
+    val = plan["base"]["data"]["val"]
+    assert val["split"] == "train_pbr" and val["scenes"] == [5]
+    assert all(r["val_images"] == 1 for r in vals)
+    assert set(state["chain"]["load"]) >= {"data", "train", "predict"}
+
+
+@pytest.mark.slow
+def test_demo_report_and_info_agree_on_the_steps(demo_run, capsys):
+    out, _ = demo_run
+    md = (out / "report.md").read_text()
+    made, planned = map(int, re.search(r"\| training steps \| (\d+) of batch 2, (\d+) planned", md).groups())
+    assert main(["info", str(out), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert (info["step"], info["planned_steps"]) == (made, planned)
+    assert "| machine load (training) |" in md and "held-out training scene 5" in md
 
 
 @pytest.mark.slow

@@ -132,6 +132,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if known.command is None:
         parser.print_help()
         return 2
+    if known.command in ("train", "demo"):
+        from sempose.train.threads import passive_openmp
+
+        passive_openmp()  # before the command imports torch: OpenMP reads it when it loads
     module = importlib.import_module(known._module)
     sub = command_parser(known.command)
     args = sub.parse_args(argv[argv.index(known.command) + 1 :])

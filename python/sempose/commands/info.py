@@ -10,8 +10,11 @@ A checkpoint (``.pt`` of ``sempose train``, loaded with ``weights_only=True``) o
 (``latest.pt``/``best.pt`` inside it, or ``train/latest.pt`` of a ``sempose demo`` folder) prints
 what was trained: the model, its input size, the classes (with the names of the training data's
 ``models_info.json`` where it has them), the parameters, the training steps and the last
-validation. ``--config`` prints a model config as shipped (or a model YAML), untrained: a
-training may override its input size and classes.
+validation. For a ``sempose demo`` training (a ``plan.json`` beside the checkpoint) the planned
+steps are the timing run's plan, as in the demo's report (its step bound,
+``schedule.iterations``, is a multiple of it: the demo ends by the clock). ``--config`` prints
+a model config as shipped (or a model YAML), untrained: a training may override its input size
+and classes.
 """
 
 from __future__ import annotations
@@ -167,12 +170,17 @@ def trained_summary(path: str | Path) -> dict[str, Any]:
     obj_ids = [int(o) for o in (ck.get("obj_ids") or info["objects"] or [])]
     sched = train_cfg.get("schedule") or {}
     val = _last_validation(ckpt_path, ck)
+    from sempose.demo.planning import step_counts
+
+    demo = step_counts(ckpt_path.parent)
     info.update(
         checkpoint=str(ckpt_path),
         classes={str(o): n for o, n in _names(train_cfg, obj_ids).items()},
         step=int(ck.get("step", 0)),
         epoch=ck.get("epoch"),
-        planned_steps=sched.get("iterations"),
+        planned_steps=demo["planned"] if demo is not None else sched.get("iterations"),
+        step_bound=sched.get("iterations"),
+        demo_plan=demo,
         batch_size=sched.get("batch_size"),
         data_root=(train_cfg.get("data") or {}).get("root"),
         best_metric=ck.get("best_metric"),
@@ -196,6 +204,11 @@ def _print_trained(info: dict[str, Any]) -> None:
             "training",
             f"{info['step']} steps"
             + (f" of {info['planned_steps']} planned" if info.get("planned_steps") else "")
+            + (
+                f" (sempose demo: re-planned to {info['demo_plan']['expected']}, ended by the clock)"
+                if (info.get("demo_plan") or {}).get("expected") not in (None, info.get("planned_steps"))
+                else ""
+            )
             + (f", batch {info['batch_size']}" if info.get("batch_size") else ""),
         ),
         ("data", str(info.get("data_root"))),

@@ -13,16 +13,24 @@ settings; ``<out>/demo_state.json`` records what was done and how long it took):
    seed, so no test image is a training image). Reused when ``<root>/demo_synth.json`` matches.
 2. **visibility cache** — ``sempose preprocess`` of ``train_pbr`` (``visible_mbd`` maps; scenes
    with a valid cache are skipped).
-3. **train** — ``sempose-r18-cpu`` with :data:`TRAIN_CONFIG` (+ ``overrides``). The time left
-   after stages 1–2, minus a reserve for stages 4–6, is the training budget, and training is
-   scheduled by wall clock: the learning rate follows the trainer's OneCycle shape as a function
-   of the elapsed time (:func:`wall_clock_scheduler`; the trainer's own OneCycle is replaced), and
-   ``schedule.time_limit_min`` stops the run at the budget, when the rate has decayed. A short
-   **timing run** (``<out>/train_probe``: a few steps and one validation) estimates the steps
-   that fit (the trainer's step bound is a multiple of it) and spaces the validations.
-   Validation (every ``planned/val_points`` steps) runs on a fixed
-   subset of the test split and only draws the learning curve (a ``minutes`` entry is added to
-   each record): the evaluated weights are the final ones (``latest.pt``), not a selection.
+3. **train** — ``sempose-r18-cpu`` with :data:`TRAIN_CONFIG` (+ ``overrides``). A short
+   **timing run** (``<out>/train_probe``: a few steps and one validation; with ``schedule.threads:
+   null`` its steps also choose the torch thread count, see :mod:`sempose.train.threads`)
+   estimates the steps that fit after stages 1–2 and before the time kept for stages 4–6: the
+   **planned** steps (``plan.json``; the trainer's step bound is a multiple of them). The run
+   then **re-plans** after every step (:class:`~sempose.demo.planning.Pacer`): from the slowest
+   of the last steps and the last validation's time (the machine's current speed at the same
+   work as prediction and evaluation) it stops when the rest of the chain would no longer fit
+   the budget, spaces the validations evenly over the run and drives the learning rate, which
+   follows the trainer's OneCycle shape as a function of the run's progress
+   (:func:`wall_clock_scheduler`; the trainer's own OneCycle is replaced). The validations draw
+   the learning curve only (a ``minutes`` entry is added to each record) on a **held-out
+   training scene**: the last ``train_pbr`` scene, removed from training (scenes of
+   :func:`~sempose.demo.config.scene_size` images; a training split of one scene falls back to
+   the first test images, and the report says so); the evaluated weights are the final ones
+   (``latest.pt``), not a selection. The load of the machine is sampled throughout
+   (:mod:`sempose.demo.load`), and the report says when it was busy: steps planned vs made,
+   what share of the cores other processes took.
 4. **predict** — the final checkpoint on every test image: BOP CSV, JSON, overlays
    (``<out>/predict``).
 5. **evaluate** — :class:`sempose.evaluation.Evaluator` on the test split (``<out>/eval``:
@@ -30,8 +38,9 @@ settings; ``<out>/demo_state.json`` records what was done and how long it took):
 6. **report** — ``<out>/report.md`` and ``<out>/report.html`` (:mod:`sempose.demo.report`).
 
 The code: :mod:`sempose.demo.config` (settings), :mod:`sempose.demo.planning` (timing run, step
-plan, wall-clock schedule), :mod:`sempose.demo.stages` (the stages) and :mod:`sempose.demo.run`
-(:func:`run_demo` and the report).
+plan, re-planning, wall-clock schedule), :mod:`sempose.demo.load` (the machine's load),
+:mod:`sempose.demo.stages` (the stages) and :mod:`sempose.demo.run` (:func:`run_demo` and the
+report).
 """
 
 from sempose.demo.config import (
@@ -47,7 +56,15 @@ from sempose.demo.config import (
     synth_settings,
     train_config_dict,
 )
-from sempose.demo.planning import PLAN_FILL, WALL_CLOCK_SLACK, plan_steps, probe_timing, wall_clock_scheduler
+from sempose.demo.planning import (
+    PLAN_FILL,
+    WALL_CLOCK_SLACK,
+    Pacer,
+    plan_steps,
+    probe_timing,
+    step_counts,
+    wall_clock_scheduler,
+)
 from sempose.demo.run import run_demo
 from sempose.demo.stages import evaluate, make_data, predict, train
 
@@ -62,6 +79,7 @@ __all__ = [
     "WALL_CLOCK_SLACK",
     "DemoConfig",
     "DemoResult",
+    "Pacer",
     "evaluate",
     "make_data",
     "object_ids",
@@ -69,6 +87,7 @@ __all__ = [
     "predict",
     "probe_timing",
     "run_demo",
+    "step_counts",
     "synth_settings",
     "train",
     "train_config_dict",

@@ -22,8 +22,9 @@ DEMO_K = (1066.778 / 2, 1067.487 / 2, 312.9869 / 2, 241.3109 / 2)
 DEMO_INPUT = (160, 120)
 
 #: Training config of the demo (a :class:`sempose.train.config.TrainConfig` mapping; the same
-#: shape as ``configs/synth-cpu.yaml``). ``data.root``, ``schedule.iterations``,
-#: ``schedule.val_every`` and ``schedule.time_limit_min`` are filled in by the demo. The
+#: shape as ``configs/synth-cpu.yaml``). ``data.root``, ``data.val.scenes`` (the last training
+#: scene, held out: :func:`train_config_dict`), ``schedule.iterations``, ``schedule.val_every``
+#: and ``schedule.time_limit_min`` are filled in by the demo. The
 #: augmentation is light (colour only, no dropout or geometry): the test split comes from the same
 #: generator, and a schedule of a few hundred steps has no time to profit from harder samples.
 #: The rotation loss takes the minimum over each object's symmetries (models_info), so that the
@@ -44,7 +45,10 @@ TRAIN_CONFIG: dict[str, Any] = {
     "data": {
         "root": None,
         "train": [{"split": "train_pbr", "ratio": 1.0}],
-        "val": {"split": "test", "max_images": 24, "batch_size": 8, "score_threshold": 0.01},
+        # the learning curve: a held-out training scene, never the test split the demo reports on
+        # (select_best off: the evaluated weights are the final ones)
+        "val": {"split": "train_pbr", "scenes": None, "select_best": False, "max_images": 24,
+                "batch_size": 8, "score_threshold": 0.01},  # fmt: skip
         "visibility_cache": "default",
         "num_workers": 1,
         "augment": {
@@ -104,6 +108,8 @@ class DemoConfig:
     (tabletop: each object's most probable rest poses kept; ``None``: all) and ``border_margin``
     (projected centres at least this many projected bounding radii inside the image border):
     the synthetic dataset.
+    ``images_per_scene``: images per ``train_pbr`` scene folder (default
+    :func:`scene_size`); the last scene is held out of training for the learning curve.
     ``workers``: processes/threads for generation and preprocessing (default: all cores).
     ``val_points``: validations during training (learning-curve points). ``probe_steps``: steps
     of the timing run. ``max_steps``: an upper bound on the planned steps (quick checks, tests).
@@ -126,6 +132,7 @@ class DemoConfig:
     rotations: str = "tabletop"
     rest_poses: int | None = 1
     border_margin: float = 0.0
+    images_per_scene: int | None = None
     workers: int | None = None
     val_points: int = 10
     probe_steps: int = 12
@@ -142,6 +149,8 @@ class DemoConfig:
             raise InvalidInputError(
                 f"train_images/test_images: must be >= 1, got {self.train_images}, {self.test_images}"
             )
+        if self.images_per_scene is not None and self.images_per_scene < 1:
+            raise InvalidInputError(f"images_per_scene: must be >= 1, got {self.images_per_scene}")
         if self.val_points < 1 or self.probe_steps < 3:
             raise InvalidInputError(
                 f"val_points >= 1 and probe_steps >= 3 needed, got {self.val_points}, {self.probe_steps}"
@@ -177,14 +186,34 @@ def synth_settings(cfg: DemoConfig) -> dict[str, Any]:
         "rotations": cfg.rotations,
         "rest_poses": cfg.rest_poses,
         "border_margin": cfg.border_margin,
+        "images_per_scene": images_per_scene(cfg),
         "width": DEMO_WIDTH,
         "height": DEMO_HEIGHT,
         "K": list(DEMO_K),
     }
 
 
+def scene_size(train_images: int) -> int:
+    """Images per training scene: a tenth of the training images, at most 100 (4000 images: 40
+    scenes of 100, the held-out one 2.5 % of them; 6 images: 6 scenes of 1)."""
+    return max(1, min(100, int(train_images) // 10))
+
+
+def images_per_scene(cfg: DemoConfig) -> int:
+    return int(cfg.images_per_scene) if cfg.images_per_scene is not None else scene_size(cfg.train_images)
+
+
+def held_out_scene(cfg: DemoConfig) -> int | None:
+    """The ``train_pbr`` scene held out of training for the learning curve (the last one), or
+    None when the split has a single scene: the curve is then drawn on the first test images
+    (nothing to hold out without emptying training; the report says so)."""
+    n = -(-int(cfg.train_images) // images_per_scene(cfg))
+    return n - 1 if n >= 2 else None
+
+
 def train_config_dict(cfg: DemoConfig, root: Path) -> dict[str, Any]:
-    """:data:`TRAIN_CONFIG` with the data root and ``cfg.overrides`` applied (validated)."""
+    """:data:`TRAIN_CONFIG` with the data root, the held-out validation scene
+    (:func:`held_out_scene`) and ``cfg.overrides`` applied (validated)."""
     import torch
 
     from sempose.config_loader import apply_overrides
@@ -194,6 +223,11 @@ def train_config_dict(cfg: DemoConfig, root: Path) -> dict[str, Any]:
     d = copy.deepcopy(TRAIN_CONFIG)
     d["data"]["root"] = str(root)
     d["model_overrides"]["objects"] = object_ids(cfg.objects)
+    scene = held_out_scene(cfg)
+    if scene is not None:
+        d["data"]["val"]["scenes"] = [scene]
+    else:
+        d["data"]["val"].update(split="test", scenes=None)
     # On the CPU, bf16 autocast where the CPU computes bf16 natively (AMX / AVX512-BF16): the
     # backbone's step takes about half the time there; elsewhere fp32 (emulated bf16 is slower).
     if torch.cuda.is_available():

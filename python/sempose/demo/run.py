@@ -9,8 +9,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from sempose.demo.config import DEMO_HEIGHT, DEMO_WIDTH, DemoConfig, DemoResult, object_ids
-from sempose.demo.planning import read_jsonl
+from sempose.demo.config import DEMO_HEIGHT, DEMO_WIDTH, DemoConfig, DemoResult, images_per_scene, object_ids
+from sempose.demo.load import LoadMonitor, describe
+from sempose.demo.planning import read_jsonl, step_counts
 from sempose.demo.report import (
     DEMO_REFERENCE,
     DEMO_TARGETS,
@@ -28,6 +29,12 @@ def _fmt_s(s: float | None) -> str:
     return "-" if s is None else f"{s / 60:.1f} min" if s >= 90 else f"{s:.0f} s"
 
 
+#: Seconds of stages 4-6 after training: ``TAIL_FIXED_S`` plus ``TAIL_PER_IMAGE`` x (seconds per
+#: image of a validation) x test images (prediction with overlays, evaluation, report).
+TAIL_FIXED_S = 30.0
+TAIL_PER_IMAGE = 2.0
+
+
 def run_demo(cfg: DemoConfig | None = None) -> DemoResult:
     """Runs (or resumes) the whole chain; see the module docstring."""
     cfg = cfg or DemoConfig()
@@ -40,8 +47,10 @@ def run_demo(cfg: DemoConfig | None = None) -> DemoResult:
     workers = int(cfg.workers or os.cpu_count() or 1)
     state = State(out / "demo_state.json")
     seconds: dict[str, float] = {}
+    monitor = LoadMonitor().start()
 
     def stage(name: str, fn: Callable[[], dict[str, Any]]) -> dict[str, Any]:
+        monitor.set_stage(name)
         ts = time.time()
         info = fn()
         seconds[name] = time.time() - ts
@@ -52,33 +61,42 @@ def run_demo(cfg: DemoConfig | None = None) -> DemoResult:
         seconds[name] = float(keep)
         return info
 
-    stage("data", lambda: make_data(cfg, root, workers))
+    try:
+        stage("data", lambda: make_data(cfg, root, workers))
 
-    def do_preprocess() -> dict[str, Any]:
-        from sempose.data.bop import BopDataset
-        from sempose.labels.cache import preprocess_split
+        def do_preprocess() -> dict[str, Any]:
+            from sempose.data.bop import BopDataset
+            from sempose.labels.cache import preprocess_split
 
-        s = preprocess_split(
-            BopDataset(root).split("train_pbr"), "visible_mbd", workers=workers, progress=cfg.progress
+            s = preprocess_split(
+                BopDataset(root).split("train_pbr"), "visible_mbd", workers=workers, progress=cfg.progress
+            )
+            reused = s.get("scenes_done", 0) == 0
+            return {"reused": reused, "images": s.get("images", 0), "cache_dir": str(s.get("cache_dir"))}
+
+        stage("preprocess", do_preprocess)
+        n_test = cfg.test_images
+
+        def reserve(val_s_per_image: float) -> float:
+            return TAIL_FIXED_S + TAIL_PER_IMAGE * val_s_per_image * n_test
+
+        tinfo = stage("train", lambda: train(cfg, root, out, deadline, reserve))
+        ckpt = out / "train" / "latest.pt"
+        pinfo = stage("predict", lambda: predict(cfg, root, out, ckpt))
+        einfo = stage("eval", lambda: evaluate(cfg, root, out, Path(pinfo["csv"])))
+        metrics = einfo["metrics"]
+
+        monitor.set_stage("report")
+        ts = time.time()
+        load = monitor.summary()
+        paths = write_demo_report(
+            cfg, out, root, metrics, tinfo, seconds, ckpt, Path(pinfo["csv"]), load=load, started=t0
         )
-        reused = s.get("scenes_done", 0) == 0
-        return {"reused": reused, "images": s.get("images", 0), "cache_dir": str(s.get("cache_dir"))}
-
-    stage("preprocess", do_preprocess)
-    n_test = cfg.test_images
-
-    def reserve(val_s_per_image: float) -> float:
-        return 30.0 + 2.0 * val_s_per_image * n_test
-
-    tinfo = stage("train", lambda: train(cfg, root, out, deadline, reserve))
-    ckpt = out / "train" / "latest.pt"
-    pinfo = stage("predict", lambda: predict(cfg, root, out, ckpt))
-    einfo = stage("eval", lambda: evaluate(cfg, root, out, Path(pinfo["csv"])))
-    metrics = einfo["metrics"]
-
-    ts = time.time()
-    paths = write_demo_report(cfg, out, root, metrics, tinfo, seconds, ckpt, Path(pinfo["csv"]))
-    seconds["report"] = time.time() - ts
+        seconds["report"] = time.time() - ts
+    finally:
+        monitor.stop()
+    load = monitor.summary()
+    state.set("chain", seconds=round(time.time() - t0, 2), budget_s=60.0 * cfg.minutes, load=load)
     header, rows = results_table(metrics)
     checks = [(t.label, v, t.threshold, ok) for t, v, ok in target_checks(metrics, DEMO_TARGETS)]
     return DemoResult(
@@ -91,6 +109,44 @@ def run_demo(cfg: DemoConfig | None = None) -> DemoResult:
     )
 
 
+def training_lines(
+    tinfo: dict[str, Any], train_dir: Path, load: dict[str, Any] | None = None
+) -> dict[str, str]:
+    """The report's lines on the training: steps made and planned (:func:`step_counts`, the
+    numbers ``sempose info`` prints), the machine load while it ran, the thread count and where
+    the learning curve comes from."""
+    counts = step_counts(train_dir) or {}
+    made = counts.get("made", tinfo.get("step"))
+    planned = counts.get("planned", tinfo.get("iterations"))
+    expected = counts.get("expected")
+    bs = tinfo["base"]["schedule"]["batch_size"]
+    steps = f"{made} of batch {bs}, {planned} planned by the timing run"
+    if expected is not None and expected != planned:
+        steps += f" (re-planned to {expected} as the run measured its speed)"
+    train_load = (load or {}).get("train")
+    share = made / planned if isinstance(made, int) and isinstance(planned, int) and planned > 0 else None
+    busy = bool(train_load and train_load.get("busy"))
+    if share is not None and share < 0.8:
+        steps += f"; the machine was busy: {share:.0%} of the planned steps were made"
+    elif busy:
+        steps += "; the machine was busy during training"
+    decisions = [d for d in tinfo.get("thread_decisions") or [] if d.get("median_s")]
+    threads = tinfo.get("threads") or tinfo["base"]["schedule"].get("threads") or _torch_threads()
+    thread_text = str(threads)
+    if decisions:
+        last = decisions[-1]
+        timed = ", ".join(f"{k}: {float(v):.2f} s" for k, v in last["median_s"].items())
+        thread_text += f" (chosen by measurement, median s/step {timed}; {len(decisions)} trial(s))"
+    elif tinfo.get("thread_decisions"):
+        thread_text += " (chosen by the timing run)"
+    return {
+        "training steps": steps,
+        "machine load (training)": describe(train_load),
+        "torch threads (training)": thread_text,
+        "learning curve": str(tinfo.get("validation") or "-"),
+    }
+
+
 def write_demo_report(
     cfg: DemoConfig,
     out: Path,
@@ -100,9 +156,13 @@ def write_demo_report(
     seconds: dict[str, float],
     ckpt: Path,
     csv: Path,
+    load: dict[str, Any] | None = None,
+    started: float | None = None,
 ) -> dict[str, Path]:
     """``<out>/report.md`` and ``report.html`` of a finished chain: settings, per-stage times,
-    learning curve, accuracy–threshold curves and a selection of overlays; returns their paths."""
+    the machine's load (``load``: :meth:`sempose.demo.load.LoadMonitor.summary`), learning
+    curve, accuracy–threshold curves and a selection of overlays; returns their paths.
+    ``started``: the chain's start (wall time) for the time used."""
     history = read_jsonl(out / "train" / "metrics.jsonl")
     from sempose.overlay import write_evaluated_overlays
 
@@ -112,6 +172,7 @@ def write_demo_report(
     )
     total = sum(seconds.values())
     probe = tinfo.get("probe", {})
+    lines = training_lines(tinfo, out / "train", load)
     info = {
         "command": "sempose demo "
         + f"--minutes {cfg.minutes:g} --out {out}"
@@ -126,11 +187,11 @@ def write_demo_report(
             if cfg.rotations == "tabletop" and cfg.rest_poses
             else ""
         )
-        + f", {DEMO_WIDTH}x{DEMO_HEIGHT}, seed {cfg.seed})",
+        + f", {DEMO_WIDTH}x{DEMO_HEIGHT}, {images_per_scene(cfg)} images per scene, seed {cfg.seed})",
         "model": f"{tinfo['base']['model']} (input {tinfo['base']['model_overrides'].get('input_size')})",
-        "training": f"{tinfo.get('step', '?')} steps of batch {tinfo['base']['schedule']['batch_size']} "
-        f"(timing-run estimate {tinfo['iterations']}) in {tinfo.get('minutes_done', float('nan')):.1f} min, "
+        "training": f"{lines['training steps']}, in {tinfo.get('minutes_done', float('nan')):.1f} min, "
         f"wall-clock learning-rate schedule, status {tinfo.get('status')}",
+        "learning curve (validation during training)": lines["learning curve"],
         "timing run": f"{probe.get('step_s', float('nan')):.2f} s/step, "
         f"{probe.get('val_s', float('nan')):.1f} s/validation",
         "evaluated checkpoint": str(ckpt),
@@ -142,6 +203,9 @@ def write_demo_report(
         "time: total (stages)": _fmt_s(total),
         "torch threads (report)": _torch_threads(),
     }
+    for name in ("data", "preprocess", "train", "predict", "eval"):
+        if (load or {}).get(name):
+            info[f"load: {name}"] = describe(load[name] if load else None)
     figures = {
         "Accuracy–threshold curves, all test targets (ADD-S and ADD(-S))": out / "eval" / "curve_add.png",
         "ADD(-S) accuracy–threshold per object": out / "eval" / "curve_add_or_adds_per_object.png",
@@ -150,19 +214,24 @@ def write_demo_report(
         figures["BOP recall against the MSSD and MSPD thresholds"] = out / "eval" / "curve_mssd_mspd.png"
     intro = (
         "SEMPose trained from scratch on the embedded synthetic dataset and evaluated on its held-out "
-        "test split (BOP protocol; the test images come from a random stream disjoint from training)."
+        "test split (BOP protocol; the test images come from a random stream disjoint from training). "
+        f"The learning curve is measured on {lines['learning curve']}."
     )
     steps = tinfo.get("step")
     train_min = float(tinfo.get("minutes_done") or float("nan"))
     amp = str(tinfo["base"]["schedule"].get("amp"))
+    used = (
+        f"{(time.time() - started) / 60:.1f} min until this report" if started is not None else _fmt_s(total)
+    )
     facts = {
         **machine_facts(),
-        "training steps": f"{steps} of batch {tinfo['base']['schedule']['batch_size']}",
+        "training steps": lines["training steps"],
         "training time": f"{train_min:.1f} min"
         + (f", {60 * train_min / steps:.2f} s/step" if isinstance(steps, int) and steps > 0 else ""),
+        "machine load (training)": lines["machine load (training)"],
         "precision": {"bf16": "bf16 autocast", "none": "fp32"}.get(amp, amp),
-        "torch threads (training)": str(tinfo["base"]["schedule"].get("threads") or _torch_threads()),
-        "budget": f"{cfg.minutes:g} min for all stages ({_fmt_s(total)} used)",
+        "torch threads (training)": lines["torch threads (training)"],
+        "budget": f"{cfg.minutes:g} min for all stages ({used})",
     }
     paths = write_run_report(
         out, metrics, history, figures, picked, info, title="SEMPose demo report", intro=intro,

@@ -20,11 +20,12 @@ from sempose.demo.config import (
     DEMO_K,
     DEMO_WIDTH,
     DemoConfig,
+    images_per_scene,
     object_ids,
     synth_settings,
     train_config_dict,
 )
-from sempose.demo.planning import WALL_CLOCK_SLACK, plan_steps, probe_timing, wall_clock_scheduler
+from sempose.demo.planning import WALL_CLOCK_SLACK, Pacer, plan_steps, probe_timing, wall_clock_scheduler
 from sempose.errors import InvalidInputError
 
 
@@ -81,6 +82,7 @@ def make_data(cfg: DemoConfig, root: Path, workers: int) -> dict[str, Any]:
         test_images=cfg.test_images,
         seed=cfg.seed,
         object_ids=tuple(object_ids(cfg.objects)),
+        images_per_scene=images_per_scene(cfg),
         workers=workers,
         camera=CameraSpec(DEMO_WIDTH, DEMO_HEIGHT, *DEMO_K),
         scene=SceneConfig(
@@ -102,7 +104,9 @@ def make_data(cfg: DemoConfig, root: Path, workers: int) -> dict[str, Any]:
 def train(
     cfg: DemoConfig, root: Path, out: Path, deadline: float, reserve_s: Callable[[float], float]
 ) -> dict[str, Any]:
-    """Stage 3 (see the module docstring); returns the plan and the outcome."""
+    """Stage 3 (see the module docstring); returns the plan and the outcome. ``reserve_s``: the
+    seconds stages 4-6 take after training, as a function of the seconds per image of a
+    validation (prediction + evaluation of the same network, so the same machine speed)."""
     from sempose import checkpoint as ckpt_io
     from sempose.train.config import config_from_dict
     from sempose.train.run import build_trainer
@@ -126,13 +130,12 @@ def train(
                 return {**plan, "reused": True}
             _log(f"train: resuming {latest} at step {step}/{plan['iterations']}")
     resume = latest if plan is not None else None
+    val_images = max(1, int(base["data"]["val"]["max_images"]))
     if plan is None:
         shutil.rmtree(tdir, ignore_errors=True)
         _log(f"train: timing run ({cfg.probe_steps} steps + 1 validation)")
         probe = probe_timing(base, out / "train_probe", cfg.probe_steps, cfg.progress)
-        # predict + eval cost ~ (validation time per image) x test images, plus fixed costs
-        val_images = max(1, int(base["data"]["val"]["max_images"]))
-        # ... and the validation the trainer runs when it stops at the time limit
+        # ... and the validation the trainer runs when it stops
         left = deadline - time.time() - reserve_s(probe["val_s"] / val_images) - probe["val_s"]
         if left <= 0:
             raise InvalidInputError(
@@ -152,51 +155,89 @@ def train(
             "budget_s": round(left, 1),
             "time_limit_min": round(max(left, 60.0) / 60.0, 3),
             "probe": probe,
+            "validation": validation_source(base),
             "status": "planned",
         }
+        threads = f", {probe['threads']} torch threads" if probe.get("threads") else ""
         _log(
-            f"train: {probe['step_s']:.2f} s/step, {probe['val_s']:.1f} s/validation -> "
-            f"{sched['iterations']} steps in {left / 60:.1f} min (validation every {sched['val_every']})"
+            f"train: {probe['step_s']:.2f} s/step{threads}, {probe['val_s']:.1f} s/validation -> "
+            f"{sched['iterations']} steps in {left / 60:.1f} min (re-planned as it runs)"
         )
         tdir.mkdir(parents=True, exist_ok=True)
         atomic.write(plan_path, json.dumps(plan, indent=2) + "\n")
     d = copy.deepcopy(base)
     offset = float(plan.get("minutes_done", 0.0)) if resume is not None else 0.0
-    budget_min = float(plan["time_limit_min"])
-    # the planned steps are an estimate: the run may take up to WALL_CLOCK_SLACK x as many steps,
-    # and the wall-clock schedule and time limit end it at the budget
+    # the planned steps are an estimate: the run may take up to WALL_CLOCK_SLACK x as many steps;
+    # the pacer ends it when the rest of the chain would not fit any more, the time limit is the
+    # last resort (the whole budget left)
     max_iters = (
         plan["iterations"] if cfg.max_steps is not None else int(WALL_CLOCK_SLACK * plan["iterations"])
     )
+    t_train = time.time()
     d["schedule"].update(
         iterations=max_iters,
-        val_every=plan["val_every"],
-        time_limit_min=round(max(budget_min - offset, 0.5), 3),
+        val_every=0,  # the pacer spaces the validations
+        time_limit_min=round(max((deadline - t_train) / 60.0, 0.5), 3),
     )
     trainer = build_trainer(config_from_dict(d), tdir, progress=cfg.progress)
-    t_train = time.time()
+    probe = dict(plan.get("probe") or {})
+    if trainer.thread_chooser is not None and probe.get("threads"):
+        # the timing run chose: no second trial at the start (drift and rechecks still apply)
+        trainer.thread_chooser.adopt(int(probe["threads"]))
+    pacer = Pacer(
+        deadline=deadline,
+        t_start=t_train - 60.0 * offset,
+        tail_s=lambda val_s, n: reserve_s(val_s / n),
+        val_points=cfg.val_points,
+        step_bound=max_iters,
+        step_s=float(probe.get("step_s", 1.0)),
+        val_s=float(probe.get("val_s", 0.0)),
+        val_images=val_images,
+    )
+    trainer.step_hooks.append(pacer)
     trainer.scheduler = wall_clock_scheduler(
-        trainer.optimizer, d["optim"], 60.0 * budget_min, t_train - 60.0 * offset
+        trainer.optimizer, d["optim"], 60.0 * float(plan["time_limit_min"]), pacer.t_start, pacer.progress
     )
     inner = trainer.validate_fn
     if inner is not None:
 
         def timed(model: Any, step: int) -> dict[str, Any]:
+            tv = time.time()
             m = dict(inner(model, step))
+            pacer.validated(time.time() - tv)
             m["minutes"] = round(offset + (time.time() - t_train) / 60.0, 3)
             return m
 
         trainer.validate_fn = timed
     result = trainer.fit(resume=resume)
+    chooser = trainer.thread_chooser
     plan.update(
         status=result.status,
         step=result.step,
         minutes_done=round(offset + (time.time() - t_train) / 60.0, 3),
+        replans=list(plan.get("replans", [])) + pacer.replans,
+        threads=chooser.current if chooser is not None else d["schedule"].get("threads"),
+        thread_decisions=(chooser.decisions if chooser is not None else []),
     )
     atomic.write(plan_path, json.dumps(plan, indent=2) + "\n")
     if result.status == "interrupted":
         raise KeyboardInterrupt
     return {**plan, "reused": False}
+
+
+def validation_source(base: dict[str, Any]) -> str:
+    """What the demo's learning curve is measured on, in words (the report says it)."""
+    v = base["data"]["val"]
+    if v.get("split") == "test":
+        return (
+            f"the first test images ({v.get('max_images')} of the test split): the training split has a "
+            "single scene, none can be held out"
+        )
+    scenes = ", ".join(str(x) for x in v.get("scenes") or [])
+    return (
+        f"held-out training scene {scenes} of {v.get('split')} ({v.get('max_images')} images at most, "
+        "removed from training)"
+    )
 
 
 def predict(cfg: DemoConfig, root: Path, out: Path, checkpoint: Path) -> dict[str, Any]:

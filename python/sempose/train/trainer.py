@@ -14,17 +14,22 @@ step of the SEMPose network.
 - **Devices**: CUDA (AMP bf16 or fp16 with a GradScaler, channels_last) or CPU (fp32, or bf16
   autocast with ``schedule.amp: bf16`` on CPUs with native bf16: AMX / AVX512-BF16); the device,
   AMP and DDP probes live in :mod:`sempose.device`, the figure in :mod:`sempose.train.plots`.
+- **CPU threads**: ``schedule.threads`` fixes torch's thread count; null (one process) measures
+  it: the first steps alternate all threads and one, the faster stays, and a drift of the step
+  time times them again (:mod:`sempose.train.threads`). Loader workers are spawned with one
+  thread each (OpenMP, OpenCV, rayon) and passive OpenMP waiting.
 - **DDP**: when launched by ``torchrun`` (``WORLD_SIZE > 1``) the process group is gloo on CPU,
   NCCL on CUDA; each rank reads its own shard of the sampler; rank 0 logs, validates and writes
   checkpoints.
 - **Outputs** in ``out_dir``: ``metrics.jsonl`` (one JSON object per line: ``{"kind": "train" |
-  "val", "step", "epoch", ...}``), ``loss_curve.png``, ``latest.pt`` and ``best.pt`` (atomic,
+  "val" | "threads", "step", "epoch", ...}``), ``loss_curve.png``, ``latest.pt`` and ``best.pt`` (atomic,
   ``torch.load(weights_only=True)``-safe; see :mod:`sempose.checkpoint`; ``best.pt`` only
   where validation may select the model: not on a test split), ``tb/`` when
   TensorBoard is installed.
 - **Exact resume**: checkpoints hold the model, optimizer, scheduler, scaler, python/numpy/torch RNG
   states and the position in the data order; with a fixed seed a resumed run produces the same
-  loss sequence as an uninterrupted one (on the same device and thread count).
+  loss sequence as an uninterrupted one (on the same device and thread count: fix
+  ``schedule.threads`` for that, a measured count may differ between runs).
 - **Ctrl-C** (or SIGTERM): the first signal finishes the current step, writes ``latest.pt`` and
   returns with ``status="interrupted"``; a second Ctrl-C (after 3 s) raises ``KeyboardInterrupt``.
 """
@@ -61,6 +66,7 @@ from sempose.errors import ConfigError, DatasetError, InvalidInputError
 from sempose.train.batch import PackedBatch, check_targets, pack_batch, to_device
 from sempose.train.config import TrainConfig, config_to_dict, is_test_split
 from sempose.train.plots import plot_curves
+from sempose.train.threads import ThreadChooser, max_threads, worker_env
 
 StepFn = Callable[[nn.Module, Any, torch.device], Mapping[str, torch.Tensor]]
 ValidateFn = Callable[[nn.Module, int], Mapping[str, float]]
@@ -196,7 +202,8 @@ def _worker_message(exc: BaseException) -> str:
 
 
 def _worker_init(_: int) -> None:
-    # Workers leave Ctrl-C to the main process (which checkpoints) and use one thread each.
+    # Workers leave Ctrl-C to the main process (which checkpoints) and use one thread each (their
+    # environment, sempose.train.threads.WORKER_ENV, bounds the libraries that read it at load).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     torch.set_num_threads(1)
     try:
@@ -248,8 +255,19 @@ class Trainer:
         self.dist = current_dist()
         sc = cfg.schedule
         self.device = resolve_device(sc.device, self.dist.local_rank)
-        if self.device.type == "cpu" and sc.threads:
-            torch.set_num_threads(sc.threads)
+        #: ``schedule.threads: null`` on the CPU (one process): the count chosen by measurement
+        #: (:mod:`sempose.train.threads`); None where the count is fixed
+        self.thread_chooser: ThreadChooser | None = None
+        if self.device.type == "cpu":
+            if sc.threads:
+                torch.set_num_threads(sc.threads)
+            elif not self.dist.enabled and max_threads() > 1:
+                self.thread_chooser = ThreadChooser((max_threads(), 1), torch.set_num_threads)
+        #: called after every optimizer step with ``(trainer, wall seconds of the step)``: data wait,
+        #: forward, backward, update and logging, not validation or checkpoints (the demo's pacing)
+        self.step_hooks: list[Callable[[Trainer, float], None]] = []
+        self._stop_requested = False
+        self._validation_requested = False
         self.amp_dtype = resolve_amp(sc.amp, self.device)
         self.channels_last = bool(sc.channels_last and self.device.type == "cuda")
         if self.device.type == "cuda":
@@ -325,6 +343,15 @@ class Trainer:
         self._tb: Any = None
         #: after the first PROJECTION_SKIP + PROJECTION_STEPS steps: :func:`project_wall_time`
         self.projection: dict[str, Any] | None = None
+
+    def request_stop(self) -> None:
+        """Ends :meth:`fit` before the next step as the time limit does (``status="time_limit"``:
+        a last validation, ``latest.pt``); for a step hook that keeps its own clock."""
+        self._stop_requested = True
+
+    def request_validation(self) -> None:
+        """Validates after the current step (besides ``schedule.val_every``); for a step hook."""
+        self._validation_requested = True
 
     # -- checkpoints --------------------------------------------------------------------------
 
@@ -474,7 +501,10 @@ class Trainer:
             self.sampler.set_epoch(self.epoch)
             self.sampler.set_start(self.batch_in_epoch * bs)
             try:
-                yield from loader
+                # the (persistent) workers are spawned here, with one thread each
+                with worker_env(loader.num_workers > 0):
+                    batches = iter(loader)
+                yield from batches
             except InvalidInputError as exc:
                 # from a worker, torch re-raises the error with its whole traceback as the message:
                 # keep the message (which names the file, scene, image and object)
@@ -550,6 +580,7 @@ class Trainer:
         pending_keys: list[str] = []
         last_finite = True
         status = "finished"
+        self._stop_requested = self._validation_requested = False
         t_start = time.time()
         self._fit_start = t_start
         t_log = time.time()
@@ -587,7 +618,7 @@ class Trainer:
                     # the stop flags: every step alone; under DDP agreed by all ranks (an
                     # all-reduce read on the host) once per logging interval
                     if not self.dist.enabled or self.step % log_every == 0:
-                        over = (
+                        over = self._stop_requested or (
                             sc.time_limit_min is not None and time.time() - t_start > 60.0 * sc.time_limit_min
                         )
                         stop_int, stop_time = self._any_flags(interrupt.flag, over)
@@ -597,6 +628,7 @@ class Trainer:
                         if stop_time:
                             status = "time_limit"
                             break
+                    t_step = time.perf_counter()
                     batch = next(batches)
                     self.optimizer.zero_grad(set_to_none=True)
                     with self._autocast():
@@ -663,6 +695,8 @@ class Trainer:
                         if self.projection is not None:
                             rec["projected_total_h"] = self.projection["total_h"]
                         rec["finite"] = last_finite
+                        if self.device.type == "cpu":
+                            rec["threads"] = torch.get_num_threads()
                         skipped = sum(1 for v in window.get("finite", []) if v < 0.5)
                         if skipped:
                             rec["skipped_steps"] = skipped  # non-finite loss: no update
@@ -671,8 +705,17 @@ class Trainer:
                             bar.set_postfix(loss=f"{losses[-1]:.4f}", lr=f"{lr:.2e}", refresh=False)
                         window.clear()
                         t_log, imgs_since_log = now, 0
+                    step_s = time.perf_counter() - t_step
+                    if self.thread_chooser is not None:
+                        decided = self.thread_chooser.after_step(step_s)
+                        if decided is not None:
+                            self._log({**decided, "step": self.step, "epoch": self.epoch})
+                    for hook in self.step_hooks:
+                        hook(self, step_s)
                     last = self.step == self.total_steps
-                    if (sc.val_every > 0 and self.step % sc.val_every == 0) or last:
+                    due = sc.val_every > 0 and self.step % sc.val_every == 0
+                    if due or last or self._validation_requested:
+                        self._validation_requested = False
                         self.validate()
                     if (sc.ckpt_every > 0 and self.step % sc.ckpt_every == 0) or last:
                         self.save("latest.pt")
