@@ -13,7 +13,7 @@ import pytest
 from sempose.cli import main
 from sempose.demo import DemoConfig, train_config_dict
 from sempose.demo.config import held_out_scene, scene_size
-from sempose.demo.load import LoadMonitor, describe, read_machine, read_tree
+from sempose.demo.load import LoadMonitor, describe, process_started, read_machine, read_tree
 from sempose.demo.planning import Pacer, step_counts
 from sempose.demo.run import training_lines
 from sempose.demo.stages import validation_source
@@ -146,10 +146,10 @@ def test_proc_readers_parse_stat_files(tmp_path):
     import os
 
     hz = os.sysconf("SC_CLK_TCK")
-    (tmp_path / "stat").write_text("cpu  100 20 50 1000 7 3 2 40 0 0\ncpu0 1 2 3\n")
+    (tmp_path / "stat").write_text("cpu  100 20 50 1000 7 3 2 40 0 0\ncpu0 1 2 3\nbtime 1000\n")
     busy, steal = read_machine(tmp_path)
     assert busy == pytest.approx(175 / hz) and steal == pytest.approx(40 / hz)
-    fields = "S {ppid} 1 1 0 -1 0 0 0 0 0 {u} {s} {cu} {cs} 20 0 1 0"
+    fields = "S {ppid} 1 1 0 -1 0 0 0 0 0 {u} {s} {cu} {cs} 20 0 1 0 4200 9 9"
     for pid, ppid, name, u in (
         (50, 1, "python (demo) x", 300),
         (51, 50, "pt_worker", 100),
@@ -162,6 +162,8 @@ def test_proc_readers_parse_stat_files(tmp_path):
     (tmp_path / "self").mkdir()  # not a pid
     assert read_tree(50, tmp_path) == pytest.approx((300 + 10 + 5 + 5 + 100 + 10) / hz)
     assert read_machine(tmp_path / "missing") is None and read_tree(99, tmp_path) is None
+    assert process_started(50, tmp_path) == pytest.approx(1000 + 4200 / hz)  # btime + starttime
+    assert process_started(99, tmp_path) is None
 
 
 # ---------------------------------------------------------------------------------------------

@@ -94,6 +94,20 @@ def test_one_thread_getting_slower_is_no_reason_to_try_more():
     assert used == [1] * 20 and len(ch.decisions) == 1
 
 
+def test_a_drift_trial_that_keeps_the_count_waits_longer_for_the_next():
+    clock = Clock()
+    ch = ThreadChooser((2, 1), lambda n: None, clock=clock, recheck_s=1e9)
+    ch.adopt(1)
+    drive(ch, {1: 2.0}.__getitem__, clock, 8)  # the reference: 2 s
+    used = drive(ch, {2: 5.0, 1: 1.0}.__getitem__, clock, 5 + 3)  # faster: a trial, cut short
+    assert used[5:] == [1, 2, 1] and ch.decisions[-1]["why"] == "faster" and ch.decisions[-1]["threads"] == 1
+    # the load keeps falling: the next drift check comes after two windows, not one
+    drive(ch, {2: 5.0, 1: 0.5}.__getitem__, clock, 15)
+    assert len(ch.decisions) == 2
+    drive(ch, {2: 5.0, 1: 0.5}.__getitem__, clock, 1)
+    assert ch.trying
+
+
 def test_a_recheck_that_keeps_the_count_waits_twice_as_long():
     clock = Clock()
     ch = ThreadChooser((2, 1), lambda n: None, skip=0, block=1, rounds=1, clock=clock, recheck_s=10.0)

@@ -72,6 +72,22 @@ def read_tree(pid: int | None = None, proc: Path = Path("/proc")) -> float | Non
     return total / hz
 
 
+def process_started(pid: int | None = None, proc: Path = Path("/proc")) -> float | None:
+    """Wall time (``time.time()`` scale) process ``pid`` (default: this one) started, from
+    ``/proc``; None where there is none."""
+    pid = os.getpid() if pid is None else pid
+    try:
+        start_ticks = float(_stat_fields((proc / str(pid) / "stat").read_text())[19])  # field 22
+        btime = next(
+            float(line.split()[1])
+            for line in (proc / "stat").read_text().splitlines()
+            if line.startswith("btime")
+        )
+    except (OSError, IndexError, ValueError, StopIteration):
+        return None
+    return btime + start_ticks / _ticks()
+
+
 class LoadMonitor:
     """Samples the load in a background thread (see the module docstring).
 
@@ -213,4 +229,4 @@ def describe(stage: Mapping[str, Any] | None) -> str:
     )
 
 
-__all__ = ["BUSY_CORES", "LoadMonitor", "describe", "is_busy", "read_machine", "read_tree"]
+__all__ = ["BUSY_CORES", "LoadMonitor", "describe", "is_busy", "process_started", "read_machine", "read_tree"]

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from sempose.demo.config import DEMO_HEIGHT, DEMO_WIDTH, DemoConfig, DemoResult, images_per_scene, object_ids
-from sempose.demo.load import LoadMonitor, describe
+from sempose.demo.load import LoadMonitor, describe, process_started
 from sempose.demo.planning import read_jsonl, step_counts
 from sempose.demo.report import (
     DEMO_REFERENCE,
@@ -30,9 +30,15 @@ def _fmt_s(s: float | None) -> str:
 
 
 #: Seconds of stages 4-6 after training: ``TAIL_FIXED_S`` plus ``TAIL_PER_IMAGE`` x (seconds per
-#: image of a validation) x test images (prediction with overlays, evaluation, report).
-TAIL_FIXED_S = 30.0
-TAIL_PER_IMAGE = 2.0
+#: image of a validation) x test images (prediction with overlays, evaluation, report). Measured
+#: on a 2-core EPYC whose other jobs took 1.4 of its cores: a validation of 24 images 3.3 s,
+#: prediction of the 100 test images 18.6 s, evaluation 2.9 s, report 2.1 s (1.3 x the
+#: validation's time per image, plus ~5 s); the constants keep a few seconds in hand.
+TAIL_FIXED_S = 12.0
+TAIL_PER_IMAGE = 1.5
+#: A process younger than this when :func:`run_demo` starts is ``sempose demo``'s own: its start
+#: (imports) counts against the budget.
+STARTUP_S = 60.0
 
 
 def run_demo(cfg: DemoConfig | None = None) -> DemoResult:
@@ -40,6 +46,9 @@ def run_demo(cfg: DemoConfig | None = None) -> DemoResult:
     cfg = cfg or DemoConfig()
     cfg.check()
     t0 = time.time()
+    born = process_started()
+    if born is not None and 0.0 <= t0 - born < STARTUP_S:
+        t0 = born  # the command's start (importing torch: seconds) is part of the chain
     deadline = t0 + 60.0 * cfg.minutes
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -132,8 +132,9 @@ class ThreadChooser:
 
     A trial is cut short where a count is :data:`ABORT` times slower than another (a busy
     machine's all-thread steps can take 10-30 times as long: each costs). A drift check watches
-    the way that can change the choice (all threads: slower; one thread: faster). A recheck that
-    confirms the choice doubles the time to the next (up to :data:`RECHECK_MAX_S`).
+    the way that can change the choice (all threads: slower; one thread: faster). A trial that
+    keeps the count doubles the steps to the next drift check (a recheck: the time to the next,
+    up to :data:`RECHECK_MAX_S`).
     """
 
     def __init__(
@@ -164,6 +165,7 @@ class ThreadChooser:
         self._ref: float | None = None  # the chosen count's trial median
         self._since = clock()
         self._gap = recheck_s
+        self._patience = 1  # drift checks after this many windows (doubled by trials that keep the count)
         self._skip = max(0, skip)
         self.current = cands[0]
         if len(cands) > 1 and self._skip == 0:
@@ -210,7 +212,7 @@ class ThreadChooser:
             else:
                 record = self._decide()
         else:
-            self._recent = (self._recent + [float(seconds)])[-self.window :]
+            self._recent = (self._recent + [float(seconds)])[-self.window * self._patience :]
             if len(self.candidates) > 1 and self._due():
                 self._start_trial(self._why)
         self.set_threads(self.current)
@@ -230,9 +232,9 @@ class ThreadChooser:
         if self.clock() - self._since >= self._gap:
             self._why = "recheck"
             return True
-        if len(self._recent) < self.window:
+        if len(self._recent) < self.window * self._patience:
             return False
-        med = statistics.median(self._recent)
+        med = statistics.median(self._recent[-self.window :])
         if self._ref is None:  # adopted: its own first steps are the reference
             self._ref = med
             return False
@@ -249,9 +251,15 @@ class ThreadChooser:
         medians = {c: statistics.median(ts) for c, ts in self._times.items() if ts}
         before = self.decisions[-1]["threads"] if self.decisions else None
         self.current = min(medians, key=lambda c: (medians[c], self.candidates.index(c)))
-        # a recheck that keeps the count: the next one later (each costs steps at the slower count)
-        kept = self._why == "recheck" and self.current == before
-        self._gap = min(2.0 * self._gap, RECHECK_MAX_S) if kept else self.recheck_s
+        # a trial that keeps the count: the next one later (each costs steps at the slower count;
+        # a load that comes and goes would otherwise keep trying)
+        kept = self._why != "start" and self.current == before
+        if kept:
+            self._patience = min(2 * self._patience, 64)
+            if self._why == "recheck":
+                self._gap = min(2.0 * self._gap, RECHECK_MAX_S)
+        else:
+            self._gap, self._patience = self.recheck_s, 1
         self._ref = medians[self.current]
         self._times = {}
         self._recent = []
