@@ -9,11 +9,11 @@ step that takes 0.7 s on two idle cores can take 10-25 s. Neither count is right
 
 - :class:`ThreadChooser` times the first steps alternately with all threads and with one (blocks
   of :data:`TRIAL_BLOCK` steps, :data:`TRIAL_ROUNDS` rounds, after :data:`TRIAL_SKIP` warm-up
-  steps; a count :data:`ABORT` times slower than the other is dropped at once) and keeps the count
-  with the lower median step time; it times again when the step time drifts from the chosen
-  count's by :data:`DRIFT` (the machine became busier or quieter) and every :data:`RECHECK_S`
-  seconds (a quieter machine hardly changes the time of one thread; doubled after each recheck
-  that keeps the count).
+  steps; the trial ends as soon as one count is :data:`ABORT` times slower than another) and
+  keeps the count with the lower median step time; it times again when the step time drifts
+  from the chosen count's by :data:`DRIFT` (the machine became busier or quieter) and every
+  :data:`RECHECK_S` seconds (a quieter machine hardly changes the time of one thread); a trial
+  that keeps the count makes the next one wait twice as long.
 - :func:`passive_openmp`: the trainer process's OpenMP threads sleep rather than spin while they
   wait (``OMP_WAIT_POLICY=PASSIVE``, read when torch loads: ``sempose train`` and ``sempose demo``
   set it before importing torch, unless it is set). A spinning thread holds a core the loader
@@ -49,7 +49,7 @@ DRIFT = 1.3
 DRIFT_WINDOW = 8
 RECHECK_S = 180.0
 RECHECK_MAX_S = 1800.0
-#: A trial drops a count whose median step is this many times another's.
+#: A trial ends once one count's median step is this many times another's.
 ABORT = 2.0
 
 #: Environment of the spawned loader workers (see the module docstring). ``KMP_BLOCKTIME`` is the
@@ -219,14 +219,11 @@ class ThreadChooser:
         return record
 
     def _cut_short(self) -> None:
-        """Drops the remaining steps of a count already :data:`ABORT` times slower than another;
-        ends the trial when only measured counts are left to run."""
-        med = {c: statistics.median(ts) for c, ts in self._times.items() if ts}
-        slow = {c for c, m in med.items() if any(m > ABORT * o for k, o in med.items() if k != c)}
-        if slow:
-            self._trial = [x for x in self._trial if x not in slow]
-            if all(self._times[c] for c in self._trial):  # the rest is measured already
-                self._trial = []
+        """Ends the trial once a measured count is :data:`ABORT` times slower than another: the
+        counts measured so far decide (more steps at the slow count only cost)."""
+        med = [statistics.median(ts) for ts in self._times.values() if ts]
+        if len(med) > 1 and max(med) > ABORT * min(med):
+            self._trial = []
 
     def _due(self) -> bool:
         if self.clock() - self._since >= self._gap:
