@@ -208,3 +208,39 @@ def test_trainer_measures_the_count_when_threads_is_null(tmp_path, monkeypatch):
     assert toy_trainer(toy_config(threads=1), tmp_path / "b").thread_chooser is None
     monkeypatch.setattr(trainer_mod, "max_threads", lambda: 1)
     assert toy_trainer(toy_config(), tmp_path / "c").thread_chooser is None
+
+
+def test_passive_openmp_keeps_what_the_caller_set():
+    env = {"OMP_WAIT_POLICY": "ACTIVE"}
+    assert th.passive_openmp(env) == {"KMP_BLOCKTIME": "0"}
+    assert env == {"OMP_WAIT_POLICY": "ACTIVE", "KMP_BLOCKTIME": "0"}
+
+
+_TORCH_IMPORT_PROBE = """
+import importlib.abc, os, sys
+seen = []
+class Probe(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name == "torch" and not seen:
+            seen.append(os.environ.get("OMP_WAIT_POLICY"))
+        return None
+sys.meta_path.insert(0, Probe())
+from sempose.cli import main
+try:
+    main([sys.argv[1], "--help"])  # demo's imports torch (its defaults), train's does not
+except SystemExit:
+    pass
+import torch
+print("OMP_WAIT_POLICY when torch loaded:", seen)
+"""
+
+
+@pytest.mark.parametrize(("command", "policy"), [("train", "PASSIVE"), ("demo", "PASSIVE"), ("eval", None)])
+def test_the_cli_sets_passive_waiting_before_torch_loads(command, policy):
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "KMP_BLOCKTIME")}
+    cmd = [sys.executable, "-c", _TORCH_IMPORT_PROBE, command]
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300).stdout
+    assert f"OMP_WAIT_POLICY when torch loaded: [{policy!r}]" in out, out[-2000:]

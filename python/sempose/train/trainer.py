@@ -22,10 +22,10 @@ step of the SEMPose network.
   NCCL on CUDA; each rank reads its own shard of the sampler; rank 0 logs, validates and writes
   checkpoints.
 - **Outputs** in ``out_dir``: ``metrics.jsonl`` (one JSON object per line: ``{"kind": "train" |
-  "val" | "threads", "step", "epoch", ...}``), ``loss_curve.png``, ``latest.pt`` and ``best.pt`` (atomic,
-  ``torch.load(weights_only=True)``-safe; see :mod:`sempose.checkpoint`; ``best.pt`` only
-  where validation may select the model: not on a test split), ``tb/`` when
-  TensorBoard is installed.
+  "val" | "threads", "step", "epoch", ...}``), ``loss_curve.png``, ``latest.pt`` and ``best.pt``
+  (atomic, ``torch.load(weights_only=True)``-safe; see :mod:`sempose.checkpoint`; ``best.pt``
+  only where validation may select the model: not on a test split), ``tb/`` when TensorBoard is
+  installed.
 - **Exact resume**: checkpoints hold the model, optimizer, scheduler, scaler, python/numpy/torch RNG
   states and the position in the data order; with a fixed seed a resumed run produces the same
   loss sequence as an uninterrupted one (on the same device and thread count: fix
