@@ -30,11 +30,12 @@ def _fmt_s(s: float | None) -> str:
 
 
 #: Seconds of stages 4-6 after training: ``TAIL_FIXED_S`` plus ``TAIL_PER_IMAGE`` x (seconds per
-#: image of a validation) x test images (prediction with overlays, evaluation, report). Measured
-#: on a 2-core EPYC whose other jobs took 1.4 of its cores: a validation of 24 images 3.3 s,
-#: prediction of the 100 test images 18.6 s, evaluation 2.9 s, report 2.1 s (1.3 x the
-#: validation's time per image, plus ~5 s); the constants keep a few seconds in hand.
-TAIL_FIXED_S = 12.0
+#: image of a validation) x test images (prediction with overlays, evaluation, report, and the
+#: process's exit). Measured on a 2-core EPYC whose other jobs took 1.4-1.5 of its cores: a
+#: validation of 24 images 2.5-3.3 s, prediction of the 100 test images 18.6-22.4 s, evaluation
+#: 2.9-3.0 s, report 2.1 s, exit ~6 s (1.3-1.5 x the validation's time per image, plus ~11 s).
+#: With 12 s here, the whole command took 15.16 min of 15.
+TAIL_FIXED_S = 20.0
 TAIL_PER_IMAGE = 1.5
 #: A process younger than this when :func:`run_demo` starts is ``sempose demo``'s own: its start
 #: (imports) counts against the budget.
