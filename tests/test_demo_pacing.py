@@ -97,9 +97,9 @@ def test_pacer_replans_when_the_machine_gets_busy():
 def test_pacer_keeps_a_stall_in_hand():
     """Every fifth step stalls for 12 s: whatever the phase of the stalls at the end, the run
     stops in time (the next step is estimated as the slowest of the last ones, not the median)."""
-    for shift in range(12):
+
+    def run(deadline: float) -> float:
         clock = [0.0]
-        deadline = 600.0 + shift
         p = Pacer(deadline=deadline, t_start=0.0, tail_s=tail, val_points=3, step_bound=10**6,
                   step_s=1.0, val_s=5.0, val_images=24, clock=lambda: clock[0])  # fmt: skip
         n = [0]
@@ -108,8 +108,10 @@ def test_pacer_keeps_a_stall_in_hand():
             n[0] += 1
             return 12.0 if n[0] % 5 == 0 else 1.0
 
-        _, _, end = simulate(p, clock, step_s, lambda t: 5.0)
-        assert end + tail(5.0, 24) <= deadline, shift
+        return simulate(p, clock, step_s, lambda t: 5.0)[2] + tail(5.0, 24)
+
+    for shift in range(12):
+        assert run(600.0 + shift) <= 600.0 + shift, shift
 
 
 def test_pacer_with_a_step_bound_validates_by_steps():
