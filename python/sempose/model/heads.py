@@ -21,9 +21,10 @@ statistics, so one per level as in EfficientPose's BatchNorms is not needed).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from sempose.model.config import HeadConfig
@@ -168,6 +169,235 @@ class IterativeHead(nn.Module):
         return flatten_levels([self.forward_level(f) for f in feats])
 
 
+# ---------------------------------------------------------------------------------------------
+# Batched execution: the branches that read the same feature maps run as one wider network.
+#
+# The four heads are five branches over the same levels (class and box towers; rotation and the
+# two translation branches), each a chain of small convolutions run once per level: at the
+# demo's 160x120 input the levels P5-P7 hold 28 of 408 cells but cost as much per op as P3, so
+# the step is dominated by per-op overhead. Branches of one structure are fused into one chain
+# whose every layer is the branches' layers side by side, assembled from the branches' own
+# parameters at each call (the modules, their state-dict keys and their initialisation stay as
+# they are; gradients flow back through the assembly):
+#
+# - a first layer on the shared input: output channels concatenated (one conv);
+# - a hidden layer: a grouped conv (``groups`` = number of branches), weights concatenated;
+# - GroupNorm: the branches' groups side by side (a group never spans two branches);
+# - output layers of unequal widths and the iterative heads' ``cat(r_pre, r)`` inputs:
+#   block-diagonal weights (zeros between branches), so each output reads only its own branch.
+#
+# Same function as the per-branch forward up to float rounding (tests/test_train_compile.py).
+
+
+def _at(module: nn.Module, *index: int) -> nn.Module:
+    """``module[i][j]...`` of nested ``nn.Sequential`` layers."""
+    for i in index:
+        assert isinstance(module, nn.Sequential)
+        module = module[i]
+    return module
+
+
+def _conv(module: nn.Module, *index: int) -> nn.Conv2d:
+    conv = _at(module, *index)
+    assert isinstance(conv, nn.Conv2d)
+    return conv
+
+
+def _block_diagonal(weights: Sequence[Tensor]) -> Tensor:
+    """``[(O_b, I_b, k, k)]`` → ``(Σ O_b, Σ I_b, k, k)``: block ``b`` on the diagonal, zeros
+    elsewhere (built by concatenation, so that the gradient reaches every block)."""
+    in_ch = sum(int(w.shape[1]) for w in weights)
+    rows, col = [], 0
+    for w in weights:
+        left, right = col, in_ch - col - int(w.shape[1])
+        parts = [w.new_zeros((w.shape[0], left, *w.shape[2:]))] if left else []
+        parts.append(w)
+        if right:
+            parts.append(w.new_zeros((w.shape[0], right, *w.shape[2:])))
+        rows.append(torch.cat(parts, dim=1) if len(parts) > 1 else w)
+        col += int(w.shape[1])
+    return torch.cat(rows, dim=0)
+
+
+class _Layer:
+    """One fused conv layer: weight, bias (both cast once to the autocast dtype: an assembled
+    weight is no leaf tensor, which autocast would cast again at every call, i.e. per level),
+    ``groups`` and padding."""
+
+    def __init__(self, weight: Tensor, bias: Tensor | None, groups: int, dtype: torch.dtype | None) -> None:
+        self.weight = weight if dtype is None else weight.to(dtype)
+        self.bias = bias if bias is None or dtype is None else bias.to(dtype)
+        self.groups = groups
+        self.padding = int(weight.shape[-1]) // 2
+
+    def __call__(self, x: Tensor) -> Tensor:
+        return F.conv2d(x, self.weight, self.bias, padding=self.padding, groups=self.groups)
+
+
+def _autocast_dtype(x: Tensor) -> torch.dtype | None:
+    t = x.device.type
+    return torch.get_autocast_dtype(t) if torch.is_autocast_enabled(t) else None
+
+
+def _cat_bias(convs: Sequence[nn.Conv2d]) -> Tensor | None:
+    biases = [c.bias for c in convs]
+    if any(b is None for b in biases):
+        assert all(b is None for b in biases)
+        return None
+    return torch.cat([b for b in biases if b is not None])
+
+
+def _stacked(convs: Sequence[nn.Conv2d], groups: int, dtype: torch.dtype | None) -> _Layer:
+    """The branches' convs side by side: output channels concatenated; ``groups`` = 1 when they
+    read one shared input, the number of branches when each reads its own slice, the channel
+    count for depthwise convs."""
+    return _Layer(torch.cat([c.weight for c in convs]), _cat_bias(convs), groups, dtype)
+
+
+def _diagonal(convs: Sequence[nn.Conv2d], dtype: torch.dtype | None) -> _Layer:
+    """The branches' convs of unequal widths as one block-diagonal conv."""
+    return _Layer(_block_diagonal([c.weight for c in convs]), _cat_bias(convs), 1, dtype)
+
+
+class _Norm:
+    """The branches' GroupNorms as one (their groups side by side) followed by ``act``."""
+
+    def __init__(self, norms: Sequence[nn.Module], act: Callable[[Tensor], Tensor]) -> None:
+        gns = [n for n in norms if isinstance(n, nn.GroupNorm)]
+        assert len(gns) == len(norms)
+        self.groups = sum(g.num_groups for g in gns)
+        self.weight = torch.cat([g.weight for g in gns])
+        self.bias = torch.cat([g.bias for g in gns])
+        self.eps = gns[0].eps
+        self.act = act
+
+    def __call__(self, x: Tensor) -> Tensor:
+        return self.act(F.group_norm(x, self.groups, self.weight, self.bias, self.eps))
+
+
+def _uniform(modules: Sequence[nn.Module]) -> bool:
+    """Whether the branches have the same layers (names and types below the root; the channel
+    counts are checked by the callers)."""
+    ref = [(n, type(m)) for n, m in modules[0].named_modules() if n]
+    return all([(n, type(m)) for n, m in other.named_modules() if n] == ref for other in modules[1:])
+
+
+def can_fuse_towers(towers: Sequence[nn.Module]) -> bool:
+    """Whether :func:`fused_towers` applies: two or more :class:`Tower` of one structure."""
+    if len(towers) < 2 or not all(isinstance(t, Tower) for t in towers) or not _uniform(towers):
+        return False
+    shapes = set()
+    for t in towers:
+        assert isinstance(t, Tower)
+        shapes.add((_conv(t.tower, 0, 0).in_channels if len(t.tower) else 0, t.out.in_channels))
+    return len(shapes) == 1
+
+
+def fused_towers(towers: Sequence[nn.Module], feats: Sequence[Tensor]) -> list[Tensor]:
+    """The towers' raw outputs ``[(B, P, out_b)]`` (before a head's own post-op, e.g. the box
+    head's ReLU), computed as one network (see the section comment above)."""
+    ts = [t for t in towers if isinstance(t, Tower)]
+    assert len(ts) == len(towers)
+    n, dtype = len(ts), _autocast_dtype(feats[0])
+    layers = [
+        (
+            _stacked([_conv(t.tower, i, 0) for t in ts], 1 if i == 0 else n, dtype),
+            _Norm([_at(t.tower, i, 1) for t in ts], torch.relu),
+        )
+        for i in range(len(ts[0].tower))
+    ]
+    outs = [t.out for t in ts]
+    out = _diagonal(outs, dtype) if layers else _stacked(outs, 1, dtype)
+    maps = []
+    for x in feats:
+        for conv, norm in layers:
+            x = norm(conv(x))
+        maps.append(out(x))
+    return list(flatten_levels(maps).split([c.out_channels for c in outs], dim=-1))
+
+
+def can_fuse_iterative(heads: Sequence[nn.Module]) -> bool:
+    """Whether :func:`fused_iterative` applies: two or more :class:`IterativeHead` of one
+    structure (same width, depths, iterations, kernel)."""
+    if len(heads) < 2 or not all(type(h) is IterativeHead for h in heads) or not _uniform(heads):
+        return False
+    keys = set()
+    for h in heads:
+        assert isinstance(h, IterativeHead)
+        c = _conv(h.pre, 0, 0)
+        keys.add((h.iterations, c.in_channels, c.out_channels, c.kernel_size))
+    return len(keys) == 1
+
+
+def fused_iterative(heads: Sequence[nn.Module], feats: Sequence[Tensor]) -> list[Tensor]:
+    """The iterative branches' outputs ``[(B, P, out_b)]`` computed as one network (see the
+    section comment above): ``r_pre`` of all branches side by side (``n·width`` channels) and
+    ``r`` of all branches (``Σ out_b`` channels)."""
+    hs = [h for h in heads if isinstance(h, IterativeHead)]
+    assert len(hs) == len(heads)
+    n, dtype, h0 = len(hs), _autocast_dtype(feats[0]), hs[0]
+    width = _conv(h0.pre, 0, 0).out_channels
+    wide = n * width
+
+    def ds_layer(blocks: Sequence[nn.Module]) -> tuple[_Layer, _Layer]:  # a hidden DS-conv per branch
+        return _stacked([_conv(b, 0) for b in blocks], wide, dtype), _stacked(
+            [_conv(b, 1) for b in blocks], n, dtype
+        )
+
+    first = (
+        _stacked([_conv(h.pre, 0, 0) for h in hs], 1, dtype),
+        _Norm([_at(h.pre, 0, 1) for h in hs], F.silu),
+    )
+    pre = [(ds_layer([_at(h.pre, i, 0) for h in hs]), _Norm([_at(h.pre, i, 1) for h in hs], F.silu))
+           for i in range(1, len(h0.pre))]  # fmt: skip
+    init = (
+        _stacked([_conv(h.init_out, 0) for h in hs], wide, dtype),
+        _diagonal([_conv(h.init_out, 1) for h in hs], dtype),
+    )
+    sizes = [_conv(h.init_out, 1).out_channels for h in hs]
+    narrow = sum(sizes)
+    n_iter = len(h0.iter)
+    # PItM's first DS-conv (or, without hidden layers, its output) reads cat(r_pre, r): split into
+    # the r_pre part (grouped over the branches, or block-diagonal into the outputs) and the r part
+    cat_ds = [_at(h.iter, 0, 0) for h in hs] if n_iter else [h.iter_out for h in hs]
+    dws, pws = [_conv(d, 0) for d in cat_ds], [_conv(d, 1) for d in cat_ds]
+    dw_pre = _Layer(torch.cat([c.weight[:width] for c in dws]), None, wide, dtype)
+    dw_r = _Layer(torch.cat([c.weight[width:] for c in dws]), None, narrow, dtype)
+    pre_parts = [c.weight[:, :width] for c in pws]
+    pw_pre = _Layer(
+        torch.cat(pre_parts) if n_iter else _block_diagonal(pre_parts),
+        _cat_bias(pws),
+        n if n_iter else 1,
+        dtype,
+    )
+    pw_r = _Layer(_block_diagonal([c.weight[:, width:] for c in pws]), None, 1, dtype)
+    norm_first = _Norm([_at(h.iter, 0, 1) for h in hs], F.silu) if n_iter else None
+    rest = [(ds_layer([_at(h.iter, i, 0) for h in hs]), _Norm([_at(h.iter, i, 1) for h in hs], F.silu))
+            for i in range(1, n_iter)]  # fmt: skip
+    out = (
+        _stacked([_conv(h.iter_out, 0) for h in hs], wide, dtype),
+        _diagonal([_conv(h.iter_out, 1) for h in hs], dtype),
+    )
+
+    maps = []
+    for x in feats:
+        r_pre = first[1](first[0](torch.cat((x, coord_channels(x)), dim=1)))
+        for (dw, pw), norm in pre:
+            r_pre = norm(pw(dw(r_pre)))
+        r = init[1](init[0](r_pre))
+        a_pre = pw_pre(dw_pre(r_pre))  # the r_pre part of cat(r_pre, r): the same every iteration
+        for _ in range(h0.iterations):
+            a = a_pre + pw_r(dw_r(r))
+            if norm_first is not None:
+                a = norm_first(a)
+                for (dw, pw), norm in rest:
+                    a = norm(pw(dw(a)))
+                a = out[1](out[0](a))
+            r = r + a
+        maps.append(r)
+    return list(flatten_levels(maps).split(sizes, dim=-1))
+
+
 def _pose_branch(
     kind: str, cin: int, width: int, out: int, cfg: HeadConfig, init_bias: Sequence[float]
 ) -> nn.Module:
@@ -249,6 +479,10 @@ __all__ = [
     "RotationHead",
     "Tower",
     "TranslationHead",
+    "can_fuse_iterative",
+    "can_fuse_towers",
     "coord_channels",
     "flatten_levels",
+    "fused_iterative",
+    "fused_towers",
 ]

@@ -22,7 +22,17 @@ from sempose.errors import InvalidInputError
 from sempose.model.backbone import ResNetBackbone
 from sempose.model.coder import PoseCoder
 from sempose.model.config import ModelConfig
-from sempose.model.heads import BoxHead, ClassificationHead, RotationHead, TranslationHead
+from sempose.model.heads import (
+    BoxHead,
+    ClassificationHead,
+    RotationHead,
+    Tower,
+    TranslationHead,
+    can_fuse_iterative,
+    can_fuse_towers,
+    fused_iterative,
+    fused_towers,
+)
 from sempose.model.losses import SEMPoseLoss
 from sempose.model.postprocess import postprocess_detections
 from sempose.model.tsfpn import PyramidNeck
@@ -71,6 +81,56 @@ class SEMPoseNet(nn.Module):
         self.rot_head = RotationHead(ch, width, self.coder.rot_dim, h, h.pose_head, rot_init)
         self.trans_head = TranslationHead(ch, width, h, h.pose_head, self.coder.translation_init())
         self.loss_fn = SEMPoseLoss(cfg.loss, self.coder, cfg.num_classes)
+        #: Run the heads' branches batched (:func:`~sempose.model.heads.fused_towers`,
+        #: :func:`~sempose.model.heads.fused_iterative`; same function up to float rounding,
+        #: several times fewer ops); False: each head's own per-branch forward (the reference).
+        self.fused_heads = True
+
+    def set_backbone_channels_last(self, enabled: bool = True) -> None:
+        """The backbone in channels_last (:meth:`~sempose.model.backbone.ResNetBackbone.set_channels_last`;
+        the trainer's choice on the CPU)."""
+        self.backbone.set_channels_last(enabled)
+
+    def _branches(self) -> tuple[dict[str, nn.Module], dict[str, nn.Module]]:
+        """The heads' branches by output name: FCOS-style towers and iterative branches."""
+        towers: dict[str, nn.Module] = {"cls": self.cls_head, "box": self.box_head}
+        iterative: dict[str, nn.Module] = {}
+        rot = self.rot_head.branch
+        (towers if isinstance(rot, Tower) else iterative)["rot"] = rot
+        if self.trans_head.kind == "simple":
+            towers["trans"] = self.trans_head.branch
+        else:
+            iterative["xy"], iterative["z"] = self.trans_head.xy, self.trans_head.z
+        return towers, iterative
+
+    def head_outputs(self, feats: Sequence[Tensor]) -> dict[str, Tensor]:
+        """The four heads on the pyramid levels: ``cls_logits``, ``bbox_regression``,
+        ``rotation``, ``translation``, each ``(B, P, K)`` (see :meth:`forward`)."""
+        if not self.fused_heads:
+            return {
+                "cls_logits": self.cls_head(feats),
+                "bbox_regression": self.box_head(feats),
+                "rotation": self.rot_head(feats),
+                "translation": self.trans_head(feats),
+            }
+        out: dict[str, Tensor] = {}
+        towers, iterative = self._branches()
+        for group, fuse, can_fuse in (
+            (towers, fused_towers, can_fuse_towers),
+            (iterative, fused_iterative, can_fuse_iterative),
+        ):
+            mods = list(group.values())
+            if can_fuse(mods):
+                out.update(zip(group, fuse(mods, feats), strict=True))  # type: ignore[arg-type]
+            else:
+                out.update({k: m(feats) for k, m in group.items()})
+        trans = torch.cat((out["xy"], out["z"]), dim=-1) if "xy" in out else out["trans"]
+        return {
+            "cls_logits": out["cls"],
+            "bbox_regression": torch.relu(out["box"]),  # BoxHead's ReLU
+            "rotation": out["rot"],
+            "translation": trans,
+        }
 
     @property
     def objects(self) -> list[int]:
@@ -96,10 +156,7 @@ class SEMPoseNet(nn.Module):
         sizes = [(int(f.shape[-2]), int(f.shape[-1])) for f in feats]
         anchors, strides = make_anchors(sizes, self.strides, images.device)
         return {
-            "cls_logits": self.cls_head(feats),
-            "bbox_regression": self.box_head(feats),
-            "rotation": self.rot_head(feats),
-            "translation": self.trans_head(feats),
+            **self.head_outputs(feats),
             "anchors": anchors,
             "strides": strides,
             "level_sizes": torch.tensor(sizes, dtype=torch.int64),

@@ -143,7 +143,9 @@ class ScheduleConfig:
     seed: int = 0
     # auto (CUDA: bf16 when supported, else fp16; CPU: none) | bf16 (CPU too, if native) | fp16 | none
     amp: str = "auto"
-    channels_last: bool = True  # on CUDA only
+    # CUDA: the whole model in channels_last; CPU: the backbone (where it pays, see
+    # ResNetBackbone.set_channels_last)
+    channels_last: bool = True
     device: str = "auto"  # auto | cpu | cuda
     log_every: int = 10  # steps between metrics.jsonl lines
     val_every: int = 1000  # steps between validations (and at the end); <= 0: only at the end
@@ -152,6 +154,9 @@ class ScheduleConfig:
     threads: int | None = None  # torch.set_num_threads on CPU
     ddp_find_unused: bool = False  # DistributedDataParallel(find_unused_parameters=...)
     sync_bn: bool = True  # under DDP on CUDA: trainable BatchNorm -> SyncBatchNorm (frozen BN stays)
+    # torch.compile of the training forward (inductor): true | false | auto (= off; see
+    # sempose.train.trainer.resolve_compile); validation, export and checkpoints use the eager module
+    compile: bool | str = "auto"
 
 
 @dataclass
@@ -211,6 +216,10 @@ def validate(cfg: TrainConfig) -> None:
     if cfg.schedule.device not in ("auto", "cpu", "cuda"):
         raise ConfigError(
             f"config key 'schedule.device' must be auto, cpu or cuda, got '{cfg.schedule.device}'"
+        )
+    if isinstance(cfg.schedule.compile, str) and cfg.schedule.compile != "auto":
+        raise ConfigError(
+            f"config key 'schedule.compile' must be true, false or auto, got '{cfg.schedule.compile}'"
         )
     if cfg.schedule.batch_size <= 0:
         raise ConfigError("config key 'schedule.batch_size' must be positive")

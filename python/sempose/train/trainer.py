@@ -12,8 +12,11 @@ step of the SEMPose network.
   is not cycled (AdamW betas stay as configured). Gradients are clipped at L2 norm
   ``optim.clip_grad_norm`` (after unscaling under fp16).
 - **Devices**: CUDA (AMP bf16 or fp16 with a GradScaler, channels_last) or CPU (fp32, or bf16
-  autocast with ``schedule.amp: bf16`` on CPUs with native bf16: AMX / AVX512-BF16); the device,
+  autocast with ``schedule.amp: bf16`` on CPUs with native bf16: AMX / AVX512-BF16; the
+  backbone in channels_last); the device,
   AMP and DDP probes live in :mod:`sempose.device`, the figure in :mod:`sempose.train.plots`.
+- **Compilation**: ``schedule.compile`` (:func:`resolve_compile`) wraps the training forward in
+  ``torch.compile``; validation, checkpoints and export use the eager module.
 - **DDP**: when launched by ``torchrun`` (``WORLD_SIZE > 1``) the process group is gloo on CPU,
   NCCL on CUDA; each rank reads its own shard of the sampler; rank 0 logs, validates and writes
   checkpoints.
@@ -97,6 +100,39 @@ def project_wall_time(
 
 
 # ---------------------------------------------------------------------------------------------
+# torch.compile
+
+
+def resolve_compile(setting: bool | str, device: torch.device) -> bool:
+    """``schedule.compile``: true / false, or ``auto`` = off. Measured on the demo recipe
+    (docs/performance.md, "Where a CPU training step goes"): on the CPU inductor compiles the
+    forward and backward of ``sempose-r18-cpu`` in 7-17 minutes on 2 cores for a step at most
+    3 % faster (the convolutions are oneDNN calls either way), so it never pays there; on CUDA
+    it has not been measured, so ``auto`` leaves it off there too."""
+    if isinstance(setting, bool):
+        return setting
+    if setting != "auto":
+        raise ConfigError(f"config key 'schedule.compile' must be true, false or auto, got {setting!r}")
+    return False
+
+
+def compile_for_training(model: nn.Module) -> nn.Module:
+    """``torch.compile`` (inductor) of the training module's forward, static shapes (one input
+    size throughout); the wrapper shares the parameters, and its state-dict keys (prefixed
+    ``_orig_mod.``) are never saved: checkpoints come from the eager module. Under DDP the DDP
+    module is compiled (graph breaks at the gradient buckets). The loss stays eager: it reads
+    the number of positives on the host."""
+    compiled: Any = torch.compile(model, dynamic=False)
+    compiled._sempose_channels_last = getattr(model, "_sempose_channels_last", False)
+    return compiled
+
+
+def _inner(model: nn.Module) -> nn.Module:
+    """The module inside a ``torch.compile`` wrapper (or ``model``)."""
+    return getattr(model, "_orig_mod", model)
+
+
+# ---------------------------------------------------------------------------------------------
 # the SEMPose step
 
 
@@ -109,7 +145,8 @@ def sempose_step(model: nn.Module, batch: Any, device: torch.device) -> dict[str
     Host synchronisations: none here but the anchor-point check, once per input shape (the
     loss adds one); the integer targets are range-checked on the host before the copy. Under
     DDP the loss is normalised by the positives averaged over the ranks."""
-    net: Any = unwrap(model)  # the SEMPose network (compute_loss is not nn.Module's)
+    inner = _inner(model)  # through torch.compile's wrapper
+    net: Any = unwrap(inner)  # the SEMPose network (compute_loss is not nn.Module's)
     packed = batch if isinstance(batch, PackedBatch) else pack_batch(batch, pin=device.type == "cuda")
     num_classes = getattr(getattr(net, "cfg", None), "num_classes", None)
     if num_classes is not None:
@@ -125,7 +162,7 @@ def sempose_step(model: nn.Module, batch: Any, device: torch.device) -> dict[str
     with torch.autocast(device_type=device.type, enabled=False):
         outputs = {k: (v.float() if torch.is_floating_point(v) else v) for k, v in outputs.items()}
         # under DDP: the positives averaged over the ranks normalise the loss
-        ddp = {"reduce_positives": True} if isinstance(model, nn.parallel.DistributedDataParallel) else {}
+        ddp = {"reduce_positives": True} if isinstance(inner, nn.parallel.DistributedDataParallel) else {}
         losses = dict(net.compute_loss(outputs, targets, K, **ddp))
     if points:
         checked.add(shape)
@@ -258,6 +295,8 @@ class Trainer:
         model = model.to(self.device)
         if self.channels_last:
             model = model.to(memory_format=torch.channels_last)
+        elif sc.channels_last and callable(getattr(model, "set_backbone_channels_last", None)):
+            model.set_backbone_channels_last(True)  # type: ignore[operator]  # CPU: where it pays
         model._sempose_channels_last = self.channels_last  # type: ignore[assignment]
         self.model = model
         self.train_model: nn.Module = model
@@ -271,6 +310,11 @@ class Trainer:
                 find_unused_parameters=sc.ddp_find_unused,
             )
             self.train_model._sempose_channels_last = self.channels_last  # type: ignore[assignment]
+        #: torch.compile of the training forward (schedule.compile); self.model stays the eager
+        #: module, used by validation, checkpoints and export
+        self.compiled = resolve_compile(sc.compile, self.device)
+        if self.compiled:
+            self.train_model = compile_for_training(self.train_model)
         self.dataset = dataset
         self.sampler = sampler
         self.collate_fn = collate_fn
@@ -697,6 +741,8 @@ __all__ = [
     "PROJECTION_STEPS",
     "TrainResult",
     "Trainer",
+    "compile_for_training",
     "project_wall_time",
+    "resolve_compile",
     "sempose_step",
 ]

@@ -1,0 +1,190 @@
+"""Training-step benchmark (``make bench``): steps per CPU-second of the demo recipe, the current
+execution path against the eager reference path, measured in the same run.
+
+    python benchmarks/bench_train_step.py [--quick] [--threads N] [--amp bf16|none|auto]
+        [--compile] [--rounds R] [--steps N] [--data DIR]
+
+The recipe is ``sempose demo``'s (``benchmarks/train_step_setup.py``: ``sempose-r18-cpu`` at
+160x120, batch 8, 5 objects, chordal symmetric rotation loss, AdamW + clipping; ``--amp auto``:
+bf16 autocast where the CPU has native bf16, as the demo chooses) on a small dataset made with
+the demo's generator settings. Each variant is a real :class:`sempose.train.trainer.Trainer`
+running :meth:`~sempose.train.trainer.Trainer.fit` (step, backward, clipping, AdamW, scheduler,
+logging); the **loader is excluded**: a few batches are loaded first and replayed, so that the
+figure is the step itself (the demo's loader runs in a worker process beside it).
+
+Variants:
+
+- ``eager``: the reference path: each head branch on its own (``fused_heads = False``), the
+  backbone in NCHW (``schedule.channels_last: false``), no ``torch.compile``;
+- ``new``: the defaults: fused head branches, the backbone in channels_last on the CPU,
+  ``schedule.compile: auto`` (off);
+- ``compiled`` (``--compile`` only): ``new`` with ``schedule.compile: true``; its compilation
+  time (wall and CPU, compiler subprocesses included) is printed.
+
+CPU time (``time.process_time``: all threads of this process) per step, between consecutive
+step calls after ``--warmup`` steps; the variants are interleaved over ``--rounds`` rounds (a
+fresh trainer each) and the median round is reported with the spread. Default 1 torch thread:
+on a shared 2-core machine two OpenMP threads spin-wait for each other; ``--threads 2`` on a
+quiet machine.
+
+Last stdout line: the JSON object of ``benchmarks/run_all.py`` (target: new / eager >= 1.5).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import resource
+import statistics
+import tempfile
+import time
+from collections.abc import Generator
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from train_step_setup import build_demo_trainer, cpu_line, demo_train_dict, load_average, log, make_demo_data
+
+TARGET = 1.5
+
+
+def _cpu_with_children() -> float:
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def run_variant(
+    root: Path, variant: str, amp: str, threads: int, warmup: int, steps: int, batches: int
+) -> dict[str, Any]:
+    """Steps ``warmup + steps + 1`` steps of ``Trainer.fit`` of one variant; returns the CPU and
+    wall seconds per step of the ``steps`` steps after the warm-up (and the first step's)."""
+    d = demo_train_dict(root, amp, threads, compile_mode=variant == "compiled")
+    d["schedule"]["channels_last"] = variant != "eager"
+    d["schedule"]["iterations"] = warmup + steps + 1
+    d["schedule"]["log_every"] = 10
+    with tempfile.TemporaryDirectory() as out:
+        trainer = build_demo_trainer(d, Path(out))
+        if variant == "eager":
+            trainer.model.fused_heads = False
+        loader = trainer._batches()
+        cached = [next(loader) for _ in range(batches)]
+        loader.close()
+
+        def replay() -> Generator[Any, None, None]:
+            i = 0
+            while True:
+                yield cached[i % len(cached)]
+                i += 1
+
+        trainer._batches = replay  # type: ignore[method-assign]
+        marks: list[tuple[float, float, float]] = []
+        inner = trainer.step_fn
+
+        def timed(model: Any, batch: Any, device: torch.device) -> Any:
+            marks.append((time.process_time(), time.perf_counter(), _cpu_with_children()))
+            return inner(model, batch, device)
+
+        trainer.step_fn = timed
+        trainer.fit()
+    a, b = marks[warmup], marks[warmup + steps]
+    first = marks[1]
+    return {
+        "cpu_s": (b[0] - a[0]) / steps,
+        "wall_s": (b[1] - a[1]) / steps,
+        "first_wall_s": first[1] - marks[0][1],
+        "first_cpu_all_s": first[2] - marks[0][2],
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="2 rounds of 6 steps (make bench)")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (1)")
+    ap.add_argument("--amp", choices=["auto", "bf16", "none"], default="auto")
+    ap.add_argument("--compile", action="store_true", help="also the compiled variant (minutes)")
+    ap.add_argument("--rounds", type=int, default=None, help="interleaved rounds (3; quick 2)")
+    ap.add_argument("--steps", type=int, default=None, help="timed steps per round (10; quick 6)")
+    ap.add_argument("--warmup", type=int, default=3)
+    ap.add_argument("--data", type=Path, default=None, help="dataset folder (made there when missing)")
+    args = ap.parse_args(argv)
+    from sempose.device import cpu_has_native_bf16
+
+    torch.set_num_threads(args.threads)
+    amp = ("bf16" if cpu_has_native_bf16() else "none") if args.amp == "auto" else args.amp
+    rounds = args.rounds or (2 if args.quick else 3)
+    steps = args.steps or (6 if args.quick else 10)
+    variants = ["eager", "new"] + (["compiled"] if args.compile else [])
+    res: dict[str, list[dict[str, Any]]] = {v: [] for v in variants}
+    with contextlib.ExitStack() as stack:
+        root = args.data or Path(stack.enter_context(tempfile.TemporaryDirectory())) / "data"
+        make_demo_data(root, train_images=32, test_images=4)
+        cpu = cpu_line()
+        prec = "bf16 autocast" if amp == "bf16" else "fp32"
+        print(f"CPU: {cpu}; torch {torch.__version__}; {args.threads} torch thread(s), {prec}")
+        print(f"load average at the start: {load_average()}")
+        for r in range(rounds):
+            for v in variants:
+                out = run_variant(root, v, amp, args.threads, args.warmup, steps, batches=4)
+                res[v].append(out)
+                log(
+                    f"round {r + 1}/{rounds} {v}: {out['cpu_s']:.3f} CPU-s/step, "
+                    f"{out['wall_s']:.3f} s wall/step (first step {out['first_wall_s']:.1f} s wall)"
+                )
+    print(f"load average at the end: {load_average()}")
+
+    def rate(v: str) -> list[float]:
+        return [1.0 / o["cpu_s"] for o in res[v]]
+
+    for v in variants:
+        rs = rate(v)
+        walls = [o["wall_s"] for o in res[v]]
+        print(
+            f"{v:8s}: {statistics.median(rs):.3f} steps per CPU-second (rounds {min(rs):.3f}-{max(rs):.3f}); "
+            f"{statistics.median(walls):.3f} s wall per step"
+        )
+    if "compiled" in res:
+        first = [(o["first_wall_s"], o["first_cpu_all_s"]) for o in res["compiled"]]
+        print(
+            "compilation (first step of the compiled variant, per round): "
+            + ", ".join(f"{w:.0f} s wall / {c:.0f} CPU-s" for w, c in first)
+            + " (CPU incl. the compiler processes; later rounds reuse inductor's on-disk cache)"
+        )
+    new, eager = statistics.median(rate("new")), statistics.median(rate("eager"))
+    ratios = [n / e for n, e in zip(rate("new"), rate("eager"), strict=True)]
+    ratio = new / eager
+    print(f"new / eager: {ratio:.3f} (per round {', '.join(f'{x:.3f}' for x in ratios)}); target >= {TARGET}")
+    figures = [
+        {
+            "name": f"demo training step (loader excluded), {args.threads} thread(s), {prec}",
+            "value": round(new, 4),
+            "unit": "steps/CPU-s",
+            "baseline": round(eager, 4),
+            "baseline_name": "eager reference path, same run",
+            "ratio": round(ratio, 4),
+            "target": f">= {TARGET}",
+            "pass": bool(ratio >= TARGET),
+            "note": f"{cpu}; rounds {min(ratios):.3f}-{max(ratios):.3f}",
+        }
+    ]
+    if "compiled" in res:
+        comp = statistics.median(rate("compiled"))
+        figures.append(
+            {
+                "name": "the same with torch.compile (schedule.compile: true)",
+                "value": round(comp, 4),
+                "unit": "steps/CPU-s",
+                "baseline": round(new, 4),
+                "baseline_name": "new path without compile, same run",
+                "ratio": round(comp / new, 4),
+                "target": "",
+                "pass": None,
+            }
+        )
+    print(json.dumps({"benchmark": "train_step", "figures": figures}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
