@@ -19,12 +19,17 @@ Variants:
 - ``new``: the defaults: fused head branches, the backbone in channels_last on the CPU,
   ``schedule.compile: auto`` (off);
 - ``compiled`` (``--compile`` only): ``new`` with ``schedule.compile: true``; its compilation
-  time (wall and CPU, compiler subprocesses included) is printed.
+  time (wall and CPU, compiler subprocesses included) is printed;
+- ``fused`` (``--also fused``): the fused head branches alone (backbone in NCHW), to split the
+  gain between the two changes.
 
-CPU time (``time.process_time``: all threads of this process) per step, between consecutive
-step calls after ``--warmup`` steps; the variants are interleaved over ``--rounds`` rounds (a
-fresh trainer each) and the median round is reported with the spread. Default 1 torch thread:
-on a shared 2-core machine two OpenMP threads spin-wait for each other; ``--threads 2`` on a
+Timing: in each of ``--rounds`` rounds every variant gets a fresh trainer, and their ``fit()``
+run in threads that take **one step each in turn** (the others wait), so that the load of a
+shared machine falls on all variants alike. A step's cost is the CPU time of this process
+(``time.process_time``, all its threads) from the start of the step to the start of the next
+(forward, loss, backward, clipping, AdamW, scheduler, logging), after ``--warmup`` steps; per
+round the median step, over the rounds the median and the spread. Default 1 torch thread: on
+a shared 2-core machine two OpenMP threads spin-wait for each other; ``--threads 2`` on a
 quiet machine.
 
 Last stdout line: the JSON object of ``benchmarks/run_all.py`` (target: new / eager >= 1.5).
@@ -38,6 +43,7 @@ import json
 import resource
 import statistics
 import tempfile
+import threading
 import time
 from collections.abc import Generator
 from pathlib import Path
@@ -55,47 +61,112 @@ def _cpu_with_children() -> float:
     return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
-def run_variant(
-    root: Path, variant: str, amp: str, threads: int, warmup: int, steps: int, batches: int
-) -> dict[str, Any]:
-    """Steps ``warmup + steps + 1`` steps of ``Trainer.fit`` of one variant; returns the CPU and
-    wall seconds per step of the ``steps`` steps after the warm-up (and the first step's)."""
+class LockStep:
+    """Lets the variants' training threads take one step each in turn: every step runs alone,
+    and the variants' steps alternate, so that whatever else the machine runs slows them alike."""
+
+    def __init__(self, names: list[str]) -> None:
+        self.cv = threading.Condition()
+        self.active = list(names)
+        self.turn = names[0]
+
+    def _advance(self, name: str) -> None:
+        if self.turn == name and self.active:
+            i = self.active.index(name) if name in self.active else -1
+            self.turn = self.active[(i + 1) % len(self.active)]
+        self.cv.notify_all()
+
+    def step(self, name: str) -> None:
+        """Called at the start of every step of ``name``: hands the turn on and waits for it."""
+        with self.cv:
+            self._advance(name)
+            while self.turn != name:
+                self.cv.wait()
+
+    def finish(self, name: str) -> None:
+        with self.cv:
+            i = self.active.index(name)
+            self.active.remove(name)
+            if self.turn == name and self.active:
+                self.turn = self.active[i % len(self.active)]
+            self.cv.notify_all()
+
+
+def variant_trainer(root: Path, variant: str, amp: str, threads: int, iterations: int, out: Path) -> Any:
+    """The demo's trainer for ``variant`` (see the module docstring), its loader replaced by 4
+    preloaded batches replayed in turn."""
     d = demo_train_dict(root, amp, threads, compile_mode=variant == "compiled")
-    d["schedule"]["channels_last"] = variant != "eager"
-    d["schedule"]["iterations"] = warmup + steps + 1
-    d["schedule"]["log_every"] = 10
-    with tempfile.TemporaryDirectory() as out:
-        trainer = build_demo_trainer(d, Path(out))
-        if variant == "eager":
-            trainer.model.fused_heads = False
-        loader = trainer._batches()
-        cached = [next(loader) for _ in range(batches)]
-        loader.close()
+    d["schedule"]["channels_last"] = variant not in ("eager", "fused")
+    d["schedule"]["iterations"] = iterations
+    trainer = build_demo_trainer(d, out)
+    if variant == "eager":
+        trainer.model.fused_heads = False
+    loader = trainer._batches()
+    cached = [next(loader) for _ in range(4)]
+    loader.close()
 
-        def replay() -> Generator[Any, None, None]:
-            i = 0
-            while True:
-                yield cached[i % len(cached)]
-                i += 1
+    def replay() -> Generator[Any, None, None]:
+        i = 0
+        while True:
+            yield cached[i % len(cached)]
+            i += 1
 
-        trainer._batches = replay  # type: ignore[method-assign]
-        marks: list[tuple[float, float, float]] = []
-        inner = trainer.step_fn
+    trainer._batches = replay
+    return trainer
 
-        def timed(model: Any, batch: Any, device: torch.device) -> Any:
-            marks.append((time.process_time(), time.perf_counter(), _cpu_with_children()))
-            return inner(model, batch, device)
 
-        trainer.step_fn = timed
-        trainer.fit()
-    a, b = marks[warmup], marks[warmup + steps]
-    first = marks[1]
-    return {
-        "cpu_s": (b[0] - a[0]) / steps,
-        "wall_s": (b[1] - a[1]) / steps,
-        "first_wall_s": first[1] - marks[0][1],
-        "first_cpu_all_s": first[2] - marks[0][2],
-    }
+def run_round(
+    root: Path, variants: list[str], amp: str, threads: int, warmup: int, steps: int
+) -> dict[str, Any]:
+    """One round: a fresh trainer per variant, their ``fit()`` in threads taking steps in turn
+    (:class:`LockStep`). Per variant: CPU seconds (``time.process_time``, from taking the turn
+    to the next step's start: the step, its backward, clipping, AdamW, scheduler and logging)
+    and wall seconds of each step after ``warmup``, and the first step's wall and CPU seconds
+    (compiler processes included: the compilation, for the compiled variant)."""
+    lock = LockStep(variants)
+    res: dict[str, Any] = {v: {"cpu": [], "wall": []} for v in variants}
+    errors: list[BaseException] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        trainers = {
+            v: variant_trainer(root, v, amp, threads, warmup + steps + 1, Path(tmp) / v) for v in variants
+        }
+
+        def work(v: str) -> None:
+            trainer, inner = trainers[v], trainers[v].step_fn
+            start: list[float] = []
+
+            def timed(model: Any, batch: Any, device: torch.device) -> Any:
+                now = (time.process_time(), time.perf_counter(), _cpu_with_children())
+                if start:
+                    k = len(res[v]["cpu"]) + len(res[v].get("skipped", []))
+                    if k == 0:
+                        res[v]["first_wall_s"] = now[1] - start[1]
+                        res[v]["first_cpu_all_s"] = now[2] - start[2]
+                    bucket = "cpu" if k >= warmup else "skipped"
+                    res[v].setdefault(bucket, []).append(now[0] - start[0])
+                    if bucket == "cpu":
+                        res[v]["wall"].append(now[1] - start[1])
+                lock.step(v)
+                start[:] = [time.process_time(), time.perf_counter(), _cpu_with_children()]
+                return inner(model, batch, device)
+
+            trainer.step_fn = timed
+            try:
+                torch.set_num_threads(threads)
+                trainer.fit()
+            except BaseException as exc:  # reported by the main thread
+                errors.append(exc)
+            finally:
+                lock.finish(v)
+
+        threads_ = [threading.Thread(target=work, args=(v,), name=v) for v in variants]
+        for t in threads_:
+            t.start()
+        for t in threads_:
+            t.join()
+    if errors:
+        raise errors[0]
+    return res
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -108,6 +179,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=None, help="timed steps per round (10; quick 6)")
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--data", type=Path, default=None, help="dataset folder (made there when missing)")
+    ap.add_argument(
+        "--also", nargs="*", default=[], choices=["fused"],
+        help="more variants: fused = the fused heads alone (backbone in NCHW)",
+    )  # fmt: skip
     args = ap.parse_args(argv)
     from sempose.device import cpu_has_native_bf16
 
@@ -115,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
     amp = ("bf16" if cpu_has_native_bf16() else "none") if args.amp == "auto" else args.amp
     rounds = args.rounds or (2 if args.quick else 3)
     steps = args.steps or (6 if args.quick else 10)
-    variants = ["eager", "new"] + (["compiled"] if args.compile else [])
+    variants = ["eager", "new"] + (["compiled"] if args.compile else []) + list(args.also)
     res: dict[str, list[dict[str, Any]]] = {v: [] for v in variants}
     with contextlib.ExitStack() as stack:
         root = args.data or Path(stack.enter_context(tempfile.TemporaryDirectory())) / "data"
@@ -125,12 +200,21 @@ def main(argv: list[str] | None = None) -> int:
         print(f"CPU: {cpu}; torch {torch.__version__}; {args.threads} torch thread(s), {prec}")
         print(f"load average at the start: {load_average()}")
         for r in range(rounds):
+            out = run_round(root, variants, amp, args.threads, args.warmup, steps)
             for v in variants:
-                out = run_variant(root, v, amp, args.threads, args.warmup, steps, batches=4)
-                res[v].append(out)
+                o = out[v]
+                res[v].append(
+                    {
+                        "cpu_s": statistics.median(o["cpu"]),
+                        "wall_s": statistics.median(o["wall"]),
+                        "first_wall_s": o["first_wall_s"],
+                        "first_cpu_all_s": o["first_cpu_all_s"],
+                    }
+                )
                 log(
-                    f"round {r + 1}/{rounds} {v}: {out['cpu_s']:.3f} CPU-s/step, "
-                    f"{out['wall_s']:.3f} s wall/step (first step {out['first_wall_s']:.1f} s wall)"
+                    f"round {r + 1}/{rounds} {v}: median {res[v][-1]['cpu_s']:.3f} CPU-s/step "
+                    f"(steps {min(o['cpu']):.3f}-{max(o['cpu']):.3f}), {res[v][-1]['wall_s']:.3f} s "
+                    f"wall/step, first step {o['first_wall_s']:.1f} s wall"
                 )
     print(f"load average at the end: {load_average()}")
 

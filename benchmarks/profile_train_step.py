@@ -60,6 +60,9 @@ MODULE_SCOPES = {
     "rotation head": "rot_head",
     "translation head": "trans_head",
 }
+#: The fused head branches (the default path; the module scopes above are the reference path's).
+FUSED_SCOPES = {"fused_towers": "class + box towers (fused)", "fused_iterative": "iterative branches (fused)"}
+HEADS = "heads: glue"
 LOSS_TARGETS = "loss: target tensors"
 LOSS = "loss"
 #: Loader parts (in the demo: the loader worker's work).
@@ -71,7 +74,7 @@ LOADER_SCOPES = (
     "loader: colour augmentation",
     "loader: collate + pack",
 )
-ALL_SCOPES = (*STEP_SCOPES, *MODULE_SCOPES, LOSS_TARGETS, LOSS, *LOADER_SCOPES)
+ALL_SCOPES = (*STEP_SCOPES, *MODULE_SCOPES, *FUSED_SCOPES.values(), HEADS, LOSS_TARGETS, LOSS, *LOADER_SCOPES)
 
 
 def scoped(label: str, fn: Callable[..., Any]) -> Callable[..., Any]:
@@ -88,6 +91,7 @@ def instrument(trainer: Any, detailed: bool) -> None:
     attributes and module functions; nothing of the package is changed on disk)."""
     import sempose.data.augment as aug
     import sempose.model.losses as losses
+    import sempose.model.sempose as sem
     import sempose.train.trainer as tr
 
     net = trainer.model
@@ -95,6 +99,9 @@ def instrument(trainer: Any, detailed: bool) -> None:
         for label, attr in MODULE_SCOPES.items():
             mod = getattr(net, attr)
             mod.forward = scoped(label, mod.forward)
+        net.head_outputs = scoped(HEADS, net.head_outputs)
+        for name, label in FUSED_SCOPES.items():
+            setattr(sem, name, scoped(label, getattr(sem, name)))
         net.compute_loss = scoped(LOSS, net.compute_loss)
         for name in ("stack_targets", "check_anchors", "ignore_mask"):
             setattr(losses, name, scoped(LOSS_TARGETS, getattr(losses, name)))
@@ -189,10 +196,12 @@ ROWS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("batch: host checks + copy", ("batch: checks + copy",)),
     ("backbone (ResNet-18)", ("backbone",)),
     ("TS-FPN neck", ("TS-FPN neck",)),
-    ("class head", ("class head",)),
-    ("box head", ("box head",)),
-    ("rotation head (iterative)", ("rotation head",)),
-    ("translation head (2 iterative branches)", ("translation head",)),
+    ("class + box heads (towers)", ("class head", "box head", "class + box towers (fused)")),
+    (
+        "rotation + translation heads (3 iterative branches)",
+        ("rotation head", "translation head", "iterative branches (fused)"),
+    ),
+    ("heads: glue (output concatenation)", (HEADS,)),
     ("loss: target tensors (stack, checks)", (LOSS_TARGETS,)),
     ("loss terms (focal, GIoU, chordal sym., translation)", (LOSS,)),
     ("step glue (fp32 casts of the outputs, autocast)", ("forward + loss",)),
@@ -231,10 +240,14 @@ def loader_table(parts: dict[str, dict[str, float]]) -> str:
     return "\n".join(lines)
 
 
-def profile_config(root: Path, amp: str, threads: int, steps: int, compiled: bool) -> dict[str, Any]:
+def profile_config(
+    root: Path, amp: str, threads: int, steps: int, compiled: bool, path: str
+) -> dict[str, Any]:
     d = demo_train_dict(root, amp, threads, compile_mode=compiled)
+    d["schedule"]["channels_last"] = path == "new"
     with tempfile.TemporaryDirectory() as out:
         trainer = build_demo_trainer(d, Path(out))
+        trainer.model.fused_heads = path == "new"
         instrument(trainer, detailed=not compiled)
         trainer.model.train()
         params = [p for p in trainer.model.parameters() if p.requires_grad]
@@ -260,6 +273,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=6, help="profiled steps per configuration (6)")
     ap.add_argument("--data", type=Path, default=None, help="dataset folder (made there when missing)")
     ap.add_argument("--compile", action="store_true", help="profile the compiled step")
+    ap.add_argument(
+        "--path", choices=["new", "eager"], default="new",
+        help="new: the defaults (fused heads, CPU backbone in channels_last); eager: the reference path",
+    )  # fmt: skip
     args = ap.parse_args(argv)
     from sempose.device import cpu_has_native_bf16
 
@@ -275,11 +292,12 @@ def main(argv: list[str] | None = None) -> int:
                     log("bf16: skipped (no native bf16 on this CPU)")
                     continue
                 log(f"profiling {threads} thread(s), {amp}")
-                r = profile_config(root, amp, threads, args.steps, args.compile)
+                r = profile_config(root, amp, threads, args.steps, args.compile, args.path)
                 text, shares = table(r["parts"])
                 name = "bf16 autocast" if amp == "bf16" else "fp32"
+                name += f", {args.path} path" + (", compiled" if args.compile else "")
                 print(
-                    f"\n### {threads} thread(s), {name}{', compiled' if args.compile else ''}\n\n"
+                    f"\n### {threads} thread(s), {name}\n\n"
                     f"Without the profiler: {r['cpu_s']:.3f} CPU-s and {r['wall_s']:.3f} s wall per "
                     f"step (load average {load_average()}).\n\n{text}\n"
                 )
