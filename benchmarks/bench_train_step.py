@@ -14,14 +14,13 @@ figure is the step itself (the demo's loader runs in a worker process beside it)
 
 Variants:
 
-- ``eager``: the reference path: each head branch on its own (``fused_heads = False``), the
-  backbone in NCHW (``schedule.channels_last: false``), no ``torch.compile``;
-- ``new``: the defaults: fused head branches, the backbone in channels_last on the CPU,
-  ``schedule.compile: auto`` (off);
-- ``compiled`` (``--compile`` only): ``new`` with ``schedule.compile: true``; its compilation
-  time (wall and CPU, compiler subprocesses included) is printed;
-- ``fused`` (``--also fused``): the fused head branches alone (backbone in NCHW), to split the
-  gain between the two changes.
+- ``eager``: the reference path: each head branch on its own (``fused_heads = False``), no
+  ``torch.compile``;
+- ``new``: the defaults: the heads' branches fused (:func:`sempose.model.heads.fused_towers`,
+  :func:`~sempose.model.heads.fused_iterative`), ``schedule.compile: auto`` (off);
+- ``compiled`` (``--compile`` only): ``new`` with ``schedule.compile: true``, compiled from an
+  empty inductor cache (as on a fresh machine); its compilation time (wall, and CPU with the
+  compiler processes) is printed.
 
 Timing: in each of ``--rounds`` rounds every variant gets a fresh trainer, and their ``fit()``
 run in threads that take **one step each in turn** (the others wait), so that the load of a
@@ -40,6 +39,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
 import resource
 import statistics
 import tempfile
@@ -96,7 +96,6 @@ def variant_trainer(root: Path, variant: str, amp: str, threads: int, iterations
     """The demo's trainer for ``variant`` (see the module docstring), its loader replaced by 4
     preloaded batches replayed in turn."""
     d = demo_train_dict(root, amp, threads, compile_mode=variant == "compiled")
-    d["schedule"]["channels_last"] = variant not in ("eager", "fused")
     d["schedule"]["iterations"] = iterations
     trainer = build_demo_trainer(d, out)
     if variant == "eager":
@@ -179,10 +178,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=None, help="timed steps per round (10; quick 6)")
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--data", type=Path, default=None, help="dataset folder (made there when missing)")
-    ap.add_argument(
-        "--also", nargs="*", default=[], choices=["fused"],
-        help="more variants: fused = the fused heads alone (backbone in NCHW)",
-    )  # fmt: skip
     args = ap.parse_args(argv)
     from sempose.device import cpu_has_native_bf16
 
@@ -190,10 +185,12 @@ def main(argv: list[str] | None = None) -> int:
     amp = ("bf16" if cpu_has_native_bf16() else "none") if args.amp == "auto" else args.amp
     rounds = args.rounds or (2 if args.quick else 3)
     steps = args.steps or (6 if args.quick else 10)
-    variants = ["eager", "new"] + (["compiled"] if args.compile else []) + list(args.also)
+    variants = ["eager", "new"] + (["compiled"] if args.compile else [])
     res: dict[str, list[dict[str, Any]]] = {v: [] for v in variants}
     with contextlib.ExitStack() as stack:
         root = args.data or Path(stack.enter_context(tempfile.TemporaryDirectory())) / "data"
+        if args.compile:  # a cold compilation, as a fresh machine's first run
+            os.environ["TORCHINDUCTOR_CACHE_DIR"] = stack.enter_context(tempfile.TemporaryDirectory())
         make_demo_data(root, train_images=32, test_images=4)
         cpu = cpu_line()
         prec = "bf16 autocast" if amp == "bf16" else "fp32"
@@ -233,7 +230,7 @@ def main(argv: list[str] | None = None) -> int:
         print(
             "compilation (first step of the compiled variant, per round): "
             + ", ".join(f"{w:.0f} s wall / {c:.0f} CPU-s" for w, c in first)
-            + " (CPU incl. the compiler processes; later rounds reuse inductor's on-disk cache)"
+            + " (CPU incl. the compiler processes; rounds after the first reuse inductor's cache)"
         )
     new, eager = statistics.median(rate("new")), statistics.median(rate("eager"))
     ratios = [n / e for n, e in zip(rate("new"), rate("eager"), strict=True)]

@@ -244,7 +244,6 @@ def profile_config(
     root: Path, amp: str, threads: int, steps: int, compiled: bool, path: str
 ) -> dict[str, Any]:
     d = demo_train_dict(root, amp, threads, compile_mode=compiled)
-    d["schedule"]["channels_last"] = path == "new"
     with tempfile.TemporaryDirectory() as out:
         trainer = build_demo_trainer(d, Path(out))
         trainer.model.fused_heads = path == "new"
@@ -275,7 +274,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--compile", action="store_true", help="profile the compiled step")
     ap.add_argument(
         "--path", choices=["new", "eager"], default="new",
-        help="new: the defaults (fused heads, CPU backbone in channels_last); eager: the reference path",
+        help="new: the defaults (the heads' branches fused); eager: the reference path (per branch)",
     )  # fmt: skip
     args = ap.parse_args(argv)
     from sempose.device import cpu_has_native_bf16

@@ -182,28 +182,13 @@ class ResNetBackbone(nn.Module):
         for stage in stages[: self.frozen_stages]:
             for p in stage.parameters():
                 p.requires_grad_(False)
-        self.channels_last = False
-
-    def set_channels_last(self, enabled: bool = True) -> None:
-        """Runs the trunk in channels_last (NHWC): the conv weights are stored so and the input is
-        converted on entry; C3-C5 are returned in the default (NCHW) format. oneDNN's CPU
-        convolutions then skip the per-call reorders of weights and gradients (measured on the
-        demo recipe: the backbone's forward + backward 10 % faster in bf16, 18 % in fp32; the
-        neck and heads, with their small maps, are slower in NHWC and stay NCHW). On CUDA the
-        trainer converts the whole model instead (``schedule.channels_last``)."""
-        self.to(memory_format=torch.channels_last if enabled else torch.contiguous_format)
-        self.channels_last = bool(enabled)
 
     def forward(self, images: Tensor) -> list[Tensor]:
         x = (images - self.mean) / self.std
-        if self.channels_last:
-            x = x.contiguous(memory_format=torch.channels_last)
         x = self.layer1(self.stem(x))
         c3 = self.layer2(x)
         c4 = self.layer3(c3)
         c5 = self.layer4(c4)
-        if self.channels_last:
-            return [c.contiguous() for c in (c3, c4, c5)]
         return [c3, c4, c5]
 
 

@@ -86,11 +86,6 @@ class SEMPoseNet(nn.Module):
         #: several times fewer ops); False: each head's own per-branch forward (the reference).
         self.fused_heads = True
 
-    def set_backbone_channels_last(self, enabled: bool = True) -> None:
-        """The backbone in channels_last (:meth:`~sempose.model.backbone.ResNetBackbone.set_channels_last`;
-        the trainer's choice on the CPU)."""
-        self.backbone.set_channels_last(enabled)
-
     def _branches(self) -> tuple[dict[str, nn.Module], dict[str, nn.Module]]:
         """The heads' branches by output name: FCOS-style towers and iterative branches."""
         towers: dict[str, nn.Module] = {"cls": self.cls_head, "box": self.box_head}

@@ -143,9 +143,7 @@ class ScheduleConfig:
     seed: int = 0
     # auto (CUDA: bf16 when supported, else fp16; CPU: none) | bf16 (CPU too, if native) | fp16 | none
     amp: str = "auto"
-    # CUDA: the whole model in channels_last; CPU: the backbone (where it pays, see
-    # ResNetBackbone.set_channels_last)
-    channels_last: bool = True
+    channels_last: bool = True  # on CUDA only
     device: str = "auto"  # auto | cpu | cuda
     log_every: int = 10  # steps between metrics.jsonl lines
     val_every: int = 1000  # steps between validations (and at the end); <= 0: only at the end

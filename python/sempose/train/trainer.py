@@ -12,8 +12,7 @@ step of the SEMPose network.
   is not cycled (AdamW betas stay as configured). Gradients are clipped at L2 norm
   ``optim.clip_grad_norm`` (after unscaling under fp16).
 - **Devices**: CUDA (AMP bf16 or fp16 with a GradScaler, channels_last) or CPU (fp32, or bf16
-  autocast with ``schedule.amp: bf16`` on CPUs with native bf16: AMX / AVX512-BF16; the
-  backbone in channels_last); the device,
+  autocast with ``schedule.amp: bf16`` on CPUs with native bf16: AMX / AVX512-BF16); the device,
   AMP and DDP probes live in :mod:`sempose.device`, the figure in :mod:`sempose.train.plots`.
 - **Compilation**: ``schedule.compile`` (:func:`resolve_compile`) wraps the training forward in
   ``torch.compile``; validation, checkpoints and export use the eager module.
@@ -105,10 +104,10 @@ def project_wall_time(
 
 def resolve_compile(setting: bool | str, device: torch.device) -> bool:
     """``schedule.compile``: true / false, or ``auto`` = off. Measured on the demo recipe
-    (docs/performance.md, "Where a CPU training step goes"): on the CPU inductor compiles the
-    forward and backward of ``sempose-r18-cpu`` in 7-17 minutes on 2 cores for a step at most
-    3 % faster (the convolutions are oneDNN calls either way), so it never pays there; on CUDA
-    it has not been measured, so ``auto`` leaves it off there too."""
+    (docs/performance.md, "Where a CPU training step goes"): on the CPU inductor takes over 10
+    minutes (2 cores) to compile the forward and backward of ``sempose-r18-cpu``, and the
+    compiled step was slower, not faster (its convolutions are oneDNN calls either way), so it
+    never pays there; on CUDA it has not been measured, so ``auto`` leaves it off there too."""
     if isinstance(setting, bool):
         return setting
     if setting != "auto":
@@ -116,13 +115,18 @@ def resolve_compile(setting: bool | str, device: torch.device) -> bool:
     return False
 
 
-def compile_for_training(model: nn.Module) -> nn.Module:
+#: torch.compile's backend for the training step (tests swap in "aot_eager": the same graph
+#: capture and autograd split without inductor's minutes of C++ compilation)
+COMPILE_BACKEND = "inductor"
+
+
+def compile_for_training(model: nn.Module, backend: str | None = None) -> nn.Module:
     """``torch.compile`` (inductor) of the training module's forward, static shapes (one input
     size throughout); the wrapper shares the parameters, and its state-dict keys (prefixed
     ``_orig_mod.``) are never saved: checkpoints come from the eager module. Under DDP the DDP
     module is compiled (graph breaks at the gradient buckets). The loss stays eager: it reads
     the number of positives on the host."""
-    compiled: Any = torch.compile(model, dynamic=False)
+    compiled: Any = torch.compile(model, backend=backend or COMPILE_BACKEND, dynamic=False)
     compiled._sempose_channels_last = getattr(model, "_sempose_channels_last", False)
     return compiled
 
@@ -295,8 +299,6 @@ class Trainer:
         model = model.to(self.device)
         if self.channels_last:
             model = model.to(memory_format=torch.channels_last)
-        elif sc.channels_last and callable(getattr(model, "set_backbone_channels_last", None)):
-            model.set_backbone_channels_last(True)  # type: ignore[operator]  # CPU: where it pays
         model._sempose_channels_last = self.channels_last  # type: ignore[assignment]
         self.model = model
         self.train_model: nn.Module = model
@@ -739,6 +741,7 @@ class Trainer:
 __all__ = [
     "PROJECTION_SKIP",
     "PROJECTION_STEPS",
+    "COMPILE_BACKEND",
     "TrainResult",
     "Trainer",
     "compile_for_training",
