@@ -8,7 +8,7 @@ export PATH := $(abspath $(VENV))/bin:$(PATH)
 # Keep thread pools polite on small machines; users can override.
 export OMP_NUM_THREADS ?= 2
 
-.PHONY: all venv build test test-fast lint rust-test py-test py-test-fast stubtest wheel-check demo bench clean
+.PHONY: all venv build wheel test test-fast lint rust-test py-test py-test-fast stubtest wheel-check demo bench clean
 
 all: build
 
@@ -37,12 +37,24 @@ lint: $(VENV)/.deps
 	$(VENV)/bin/ruff check python tests benchmarks scripts
 	$(PY) -m mypy python/sempose
 
+# The Rust tests, once, with the cargo feature `testing`: it only adds code (the visibility baseline
+# and the tests that compare the fast path with it; nothing is compiled out by it), so the tests
+# without it are a subset of these, and the build without it is checked by `lint`'s first clippy.
+# --all-targets: the library's unit tests and every test target, but not the doctests, which would
+# build the library once more (at opt-level 2) for none: its docs hold no runnable examples.
 rust-test:
-	cargo test
-	cargo test --features testing
+	cargo test --features testing --all-targets
 
 stubtest: build
 	$(PY) -m mypy.stubtest sempose._geom --allowlist scripts/stubtest-allowlist.txt
+
+# The wheel users get (`maturin build --release`, without the test scaffolding), built once into
+# WHEEL_DIR for wheel-check and for the test that runs benchmarks/gpu_check.py from it.
+WHEEL_DIR := target/wheel
+WHEEL_FILE = $$(ls $(abspath $(WHEEL_DIR))/sempose-*-abi3-*.whl)
+wheel: $(VENV)/.deps
+	rm -rf $(WHEEL_DIR)
+	$(PY) -m maturin build --release --quiet --out $(WHEEL_DIR)
 
 # pytest spreads the test files over PYTEST_WORKERS processes (pytest-xdist; a file's tests stay
 # together and in order, so its module fixtures are built once), one torch thread each: most
@@ -51,8 +63,8 @@ stubtest: build
 PYTEST_WORKERS ?= 2
 PYTEST = OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(PY) -m pytest -q -n $(PYTEST_WORKERS) --dist loadfile $(PYTEST_ARGS)
 
-py-test: build
-	$(PYTEST)
+py-test: build wheel
+	SEMPOSE_TEST_WHEEL=$(WHEEL_FILE) $(PYTEST)
 
 # Without the tests marked slow (long synth -> train -> predict -> eval chains, learning runs,
 # spawned processes): see `markers` in pyproject.toml.
@@ -60,13 +72,26 @@ py-test-fast: build
 	$(PYTEST) -m "not slow"
 
 # The built wheel in a fresh venv beside .venv's torch (no reinstall, no download): see the script.
-wheel-check: build
-	bash scripts/wheel_check.sh $(PY)
+wheel-check: wheel
+	WHEEL=$(WHEEL_FILE) bash scripts/wheel_check.sh $(PY)
 
-test: lint rust-test build stubtest py-test wheel-check
+# `make test` and `make test-fast` run TEST_JOBS steps at a time (default 2, the cores of the CI
+# machine), in the order listed: the Rust tests build while the venv is installed (mostly
+# unpacking: one core), then the lint, the extension, the wheel and their checks fill each other's
+# single-threaded stretches (mypy, a crate's codegen, the final link). The Python tests start last,
+# alone: their spawned processes and section budgets assume the machine to themselves.
+# TEST_JOBS=1 runs one step at a time.
+TEST_JOBS ?= 2
+ifneq ($(filter test test-fast,$(MAKECMDGOALS)),)
+MAKEFLAGS += --jobs=$(TEST_JOBS) --output-sync=line
+py-test py-test-fast: rust-test lint build stubtest wheel-check
+wheel: build
+endif
+
+test: rust-test build lint stubtest wheel-check py-test
 
 # Everything `make test` checks except the slow tests: for the edit-test loop.
-test-fast: lint rust-test build stubtest py-test-fast wheel-check
+test-fast: rust-test build lint stubtest wheel-check py-test-fast
 
 demo: build
 	$(VENV)/bin/sempose demo

@@ -6,6 +6,8 @@
 #
 #   scripts/wheel_check.sh [PYTHON]     # PYTHON: interpreter of the environment with torch & co
 #                                       # (default: python3; `make wheel-check` passes .venv's)
+#   WHEEL=target/wheel/sempose-...whl scripts/wheel_check.sh ...   # skip the build (`make wheel-check`
+#                                       # passes the one `make wheel` built)
 #
 # Offline: pip runs with --no-index (nothing is downloaded; a dependency that the environment
 # lacks or holds outside pyproject.toml's ranges fails the check). The fresh venv sees the
@@ -18,17 +20,24 @@ ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 WORK=$(mktemp -d "${TMPDIR:-/tmp}/sempose-wheel-check.XXXXXX")
 trap 'rm -rf "$WORK"' EXIT
 say() { echo "[wheel-check] $*"; }
+# The fresh venv must import sempose from the wheel: a PYTHONPATH (to a checkout's python/, say)
+# would shadow it and fail the checks below for a wheel that is fine.
+unset PYTHONPATH
 
 # 1. one abi3 wheel
-say "maturin build --release"
-(cd "$ROOT" && "$PY" -m maturin build --release --quiet --out "$WORK/dist" >"$WORK/build.log" 2>&1) || {
-  cat "$WORK/build.log"; exit 1; }
-shopt -s nullglob
-wheels=("$WORK"/dist/*.whl)
-if [[ ${#wheels[@]} -ne 1 ]]; then say "expected one wheel, got: ${wheels[*]:-none}"; exit 1; fi
-WHEEL=${wheels[0]}
+if [[ -z ${WHEEL:-} ]]; then
+  say "maturin build --release"
+  (cd "$ROOT" && "$PY" -m maturin build --release --quiet --out "$WORK/dist" >"$WORK/build.log" 2>&1) || {
+    cat "$WORK/build.log"; exit 1; }
+  shopt -s nullglob
+  wheels=("$WORK"/dist/*.whl)
+  if [[ ${#wheels[@]} -ne 1 ]]; then say "expected one wheel, got: ${wheels[*]:-none}"; exit 1; fi
+  WHEEL=${wheels[0]}
+fi
+if [[ ! -f $WHEEL ]]; then say "no wheel at WHEEL=$WHEEL"; exit 1; fi
+WHEEL=$(cd "$(dirname "$WHEEL")" && pwd)/$(basename "$WHEEL")
 case "$(basename "$WHEEL")" in
-  sempose-*-abi3-*.whl) say "built $(basename "$WHEEL")" ;;
+  sempose-*-abi3-*.whl) say "wheel $(basename "$WHEEL")" ;;
   *) say "not an abi3 wheel: $(basename "$WHEEL")"; exit 1 ;;
 esac
 

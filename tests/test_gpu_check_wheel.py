@@ -1,7 +1,8 @@
 """benchmarks/gpu_check.py --smoke from the built wheel, as on a GPU machine with only a CUDA
 PyTorch: a fresh venv that holds the wheel (``pip install --no-deps --target``) and the check's
 few dependencies, no checkout on the path, no .venv of ours, no Rust toolchain on PATH
-(scripts/gpu_check_from_wheel.sh; it builds the wheel unless ``WHEEL`` names one)."""
+(scripts/gpu_check_from_wheel.sh; it builds the wheel unless ``WHEEL`` names one: ``make py-test``
+passes the wheel it has built for wheel-check as ``SEMPOSE_TEST_WHEEL``)."""
 
 from __future__ import annotations
 
@@ -20,6 +21,8 @@ REPO = Path(__file__).resolve().parents[1]
 def test_gpu_check_smoke_runs_from_the_wheel_without_rust(tmp_path) -> None:
     out = tmp_path / "gc"
     env = {**os.environ, "GPU_CHECK_OUT": str(out)}
+    if os.environ.get("SEMPOSE_TEST_WHEEL"):
+        env["WHEEL"] = os.environ["SEMPOSE_TEST_WHEEL"]
     proc = subprocess.run(
         ["bash", str(REPO / "scripts" / "gpu_check_from_wheel.sh"), sys.executable],
         capture_output=True,
