@@ -59,9 +59,13 @@ wheel: $(VENV)/.deps
 # pytest spreads the test files over PYTEST_WORKERS processes (pytest-xdist; a file's tests stay
 # together and in order, so its module fixtures are built once), one torch thread each: most
 # tests are single-threaded (small models, spawned processes), so one process leaves a core idle.
+# The files are handed out in the order of tests/conftest.py (those with slow tests first), not
+# xdist's default of the files with the most tests first, which left the long one-test files
+# (the learning run, the wheel's smoke) to the end, one worker running them while the other idled.
 # PYTEST_WORKERS=0 runs everything in one process; PYTEST_ARGS adds options (-x, -k NAME, ...).
 PYTEST_WORKERS ?= 2
-PYTEST = OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(PY) -m pytest -q -n $(PYTEST_WORKERS) --dist loadfile $(PYTEST_ARGS)
+PYTEST = OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(PY) -m pytest -q -n $(PYTEST_WORKERS) --dist loadfile \
+	--no-loadscope-reorder $(PYTEST_ARGS)
 
 py-test: build wheel
 	SEMPOSE_TEST_WHEEL=$(WHEEL_FILE) $(PYTEST)

@@ -136,6 +136,8 @@ def tiny_run(tiny_run_session: tuple[Path, Path]) -> Iterator[tuple[Path, Path]]
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Runs the files that hold slow tests first, each file's tests in their order: under
     pytest-xdist the long files start at once and the short ones fill the workers at the end,
-    instead of a long file starting last and running alone."""
+    instead of a long file starting last and running alone. (xdist keeps this order only with
+    ``--no-loadscope-reorder``, as ``make py-test`` runs it: by default it hands out the files with
+    the most tests first.)"""
     slow_files = {item.path for item in items if item.get_closest_marker("slow")}
     items.sort(key=lambda item: item.path not in slow_files)  # stable: file order is kept
