@@ -14,10 +14,12 @@ figure is the step itself (the demo's loader runs in a worker process beside it)
 
 Variants:
 
-- ``eager``: the reference path: each head branch on its own (``fused_heads = False``), no
+- ``eager``: the reference path: each head branch on its own (``fused_heads = False``), the
+  backbone on contiguous activations throughout (``cpu_channels_last_early = False``), no
   ``torch.compile``;
 - ``new``: the defaults: the heads' branches fused (:func:`sempose.model.heads.fused_towers`,
-  :func:`~sempose.model.heads.fused_iterative`), ``schedule.compile: auto`` (off);
+  :func:`~sempose.model.heads.fused_iterative`), the backbone's stem, layer1 and layer2 on
+  channels_last activations, ``schedule.compile: auto`` (off);
 - ``compiled`` (``--compile`` only): ``new`` with ``schedule.compile: true``, compiled from an
   empty inductor cache (as on a fresh machine); its compilation time (wall, and CPU with the
   compiler processes) is printed.
@@ -100,6 +102,7 @@ def variant_trainer(root: Path, variant: str, amp: str, threads: int, iterations
     trainer = build_demo_trainer(d, out)
     if variant == "eager":
         trainer.model.fused_heads = False
+        trainer.model.backbone.cpu_channels_last_early = False
     loader = trainer._batches()
     cached = [next(loader) for _ in range(4)]
     loader.close()

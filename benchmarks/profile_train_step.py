@@ -247,6 +247,7 @@ def profile_config(
     with tempfile.TemporaryDirectory() as out:
         trainer = build_demo_trainer(d, Path(out))
         trainer.model.fused_heads = path == "new"
+        trainer.model.backbone.cpu_channels_last_early = path == "new"
         instrument(trainer, detailed=not compiled)
         trainer.model.train()
         params = [p for p in trainer.model.parameters() if p.requires_grad]
@@ -261,8 +262,9 @@ def profile_config(
             for _ in range(steps):
                 trainer_step(trainer, batches, params)
         parts = attribute(list(prof.events()), steps)
+        ops = prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=15)
         batches.close()
-    return {"parts": parts, "cpu_s": cpu_s, "wall_s": wall_s}
+    return {"parts": parts, "cpu_s": cpu_s, "wall_s": wall_s, "ops": ops}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -272,6 +274,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=6, help="profiled steps per configuration (6)")
     ap.add_argument("--data", type=Path, default=None, help="dataset folder (made there when missing)")
     ap.add_argument("--compile", action="store_true", help="profile the compiled step")
+    ap.add_argument("--ops", action="store_true", help="also the 15 costliest aten ops (self CPU time)")
     ap.add_argument(
         "--path", choices=["new", "eager"], default="new",
         help="new: the defaults (the heads' branches fused); eager: the reference path (per branch)",
@@ -301,6 +304,8 @@ def main(argv: list[str] | None = None) -> int:
                     f"step (load average {load_average()}).\n\n{text}\n"
                 )
                 print(loader_table(r["parts"]) + "\n")
+                if args.ops:
+                    print("```\n" + r["ops"] + "\n```\n")
                 summary[(threads, amp)] = {**shares, "cpu_s": r["cpu_s"]}
         if summary:
             keys = list(summary)

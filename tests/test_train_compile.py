@@ -209,3 +209,39 @@ def test_compile_switch_and_its_auto() -> None:
     assert load_config(None).schedule.compile == "auto"
     with pytest.raises(ConfigError, match="schedule.compile"):
         load_config(None, ["schedule.compile=fast"])
+
+
+def test_backbone_early_channels_last_matches_contiguous() -> None:
+    """The backbone's early stages on channels_last activations (the CPU default) compute the
+    contiguous path's C3-C5 and parameter gradients: in fp32 to 1e-4 (relative L2); under bf16
+    autocast no further from the contiguous bf16 path than that path is from fp32 (each
+    convolution rounds its bf16 output differently in the two layouts). The outputs come back
+    contiguous (the neck and heads were measured faster on those)."""
+    from sempose.model.backbone import ResNetBackbone
+    from sempose.model.config import BackboneConfig
+
+    torch.manual_seed(0)
+    net = ResNetBackbone(BackboneConfig(name="resnet18", width=0.25, norm="bn"))
+    images = torch.rand(2, 3, 64, 80)
+
+    def run(early: bool, amp: bool) -> list[torch.Tensor]:
+        net.cpu_channels_last_early = early
+        net.zero_grad(set_to_none=True)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=amp):
+            feats = net(images)
+            weights = [torch.linspace(-1, 1, f.shape[1]).view(1, -1, 1, 1) for f in feats]
+            loss = sum((f.float() * w).square().mean() for f, w in zip(feats, weights, strict=True))
+        loss.backward()
+        assert all(f.is_contiguous() for f in feats)
+        return [f.detach().float() for f in feats] + [p.grad.detach().clone() for p in net.parameters()]
+
+    def rel(a: list[torch.Tensor], b: list[torch.Tensor]) -> np.ndarray:
+        return np.array(
+            [float((x - y).norm() / y.norm().clamp_min(1e-12)) for x, y in zip(a, b, strict=True)]
+        )
+
+    fp32, fp32_cl = run(False, False), run(True, False)
+    assert rel(fp32_cl, fp32).max() < 1e-4
+    bf16, bf16_cl = run(False, True), run(True, True)
+    bf16_err = rel(bf16, fp32)
+    assert np.all(rel(bf16_cl, bf16) <= 2.0 * bf16_err + 1e-3), (rel(bf16_cl, bf16), bf16_err)

@@ -177,6 +177,13 @@ class ResNetBackbone(nn.Module):
         self.out_channels: tuple[int, int, int] = out_channels(cfg.name, cfg.width)
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+        #: On the CPU, run the stem, layer1 and layer2 on channels_last activations (the weights
+        #: stay contiguous): oneDNN's convolutions at these resolutions and the stem's max-pool
+        #: (about 15x faster on channels_last in bf16 and fp32) take less time, while the small
+        #: late stages are faster on contiguous activations and channels_last weights would slow
+        #: the fused AdamW (see docs/performance.md, "Where a CPU training step goes"). Same
+        #: function up to the convolutions' float rounding; False: every stage contiguous.
+        self.cpu_channels_last_early = True
         stages = [self.stem, self.layer1, self.layer2, self.layer3, self.layer4]
         self.frozen_stages = resolved_frozen_stages(cfg)
         for stage in stages[: self.frozen_stages]:
@@ -185,8 +192,13 @@ class ResNetBackbone(nn.Module):
 
     def forward(self, images: Tensor) -> list[Tensor]:
         x = (images - self.mean) / self.std
+        early_cl = self.cpu_channels_last_early and x.device.type == "cpu" and x.dim() == 4
+        if early_cl:
+            x = x.contiguous(memory_format=torch.channels_last)
         x = self.layer1(self.stem(x))
         c3 = self.layer2(x)
+        if early_cl:
+            c3 = c3.contiguous()
         c4 = self.layer3(c3)
         c5 = self.layer4(c4)
         return [c3, c4, c5]
