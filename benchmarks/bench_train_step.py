@@ -20,6 +20,8 @@ Variants:
 - ``new``: the defaults: the heads' branches fused (:func:`sempose.model.heads.fused_towers`,
   :func:`~sempose.model.heads.fused_iterative`), the backbone's stem, layer1 and layer2 on
   channels_last activations, ``schedule.compile: auto`` (off);
+- ``fused`` (``--parts`` only): ``new`` with the backbone contiguous throughout: the heads'
+  fusion alone;
 - ``compiled`` (``--compile`` only): ``new`` with ``schedule.compile: true``, compiled from an
   empty inductor cache (as on a fresh machine); its compilation time (wall, and CPU with the
   compiler processes) is printed.
@@ -102,6 +104,7 @@ def variant_trainer(root: Path, variant: str, amp: str, threads: int, iterations
     trainer = build_demo_trainer(d, out)
     if variant == "eager":
         trainer.model.fused_heads = False
+    if variant in ("eager", "fused"):
         trainer.model.backbone.cpu_channels_last_early = False
     loader = trainer._batches()
     cached = [next(loader) for _ in range(4)]
@@ -177,6 +180,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=1, help="torch threads (1)")
     ap.add_argument("--amp", choices=["auto", "bf16", "none"], default="auto")
     ap.add_argument("--compile", action="store_true", help="also the compiled variant (minutes)")
+    ap.add_argument("--parts", action="store_true", help="also `fused`: each change's share")
     ap.add_argument("--rounds", type=int, default=None, help="interleaved rounds (3; quick 2)")
     ap.add_argument("--steps", type=int, default=None, help="timed steps per round (10; quick 6)")
     ap.add_argument("--warmup", type=int, default=3)
@@ -188,7 +192,9 @@ def main(argv: list[str] | None = None) -> int:
     amp = ("bf16" if cpu_has_native_bf16() else "none") if args.amp == "auto" else args.amp
     rounds = args.rounds or (2 if args.quick else 3)
     steps = args.steps or (6 if args.quick else 10)
-    variants = ["eager", "new"] + (["compiled"] if args.compile else [])
+    variants = (
+        ["eager"] + (["fused"] if args.parts else []) + ["new"] + (["compiled"] if args.compile else [])
+    )
     res: dict[str, list[dict[str, Any]]] = {v: [] for v in variants}
     with contextlib.ExitStack() as stack:
         root = args.data or Path(stack.enter_context(tempfile.TemporaryDirectory())) / "data"
