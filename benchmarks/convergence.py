@@ -321,7 +321,7 @@ def record(out: Path, name: str, d: dict[str, Any], res: Any, wall: float, cpu: 
 
 def curve_table(doc: dict[str, Any]) -> str:
     """Markdown table of a record's validation curve (per object: median re °, |Δz|/z %)."""
-    objs = [int(k[len("re_med_"):]) for k in doc["val"][0] if k.startswith("re_med_")] if doc["val"] else []
+    objs = [int(k[len("re_med_") :]) for k in doc["val"][0] if k.startswith("re_med_")] if doc["val"] else []
     head = ["step", "CPU min", "ADD(-S) 0.1d", "AUC ADD-S"] + [f"re / dz obj {o}" for o in objs]
     rows = ["| " + " | ".join(head) + " |", "|" + "---:|" * len(head)]
     for r in doc["val"]:
@@ -345,7 +345,7 @@ def plot_curves(doc: dict[str, Any], path: Path) -> None:
 
     val = doc["val"]
     steps = [r["step"] for r in val]
-    objs = [int(k[len("re_med_"):]) for k in val[0] if k.startswith("re_med_")]
+    objs = [int(k[len("re_med_") :]) for k in val[0] if k.startswith("re_med_")]
     fig, ax = plt.subplots(1, 3, figsize=(13, 3.6))
     ax[0].plot(steps, [r["add_or_adds_recall_0.1d"] for r in val], "o-", label="ADD(-S) 0.1d (%)")
     ax[0].plot(steps, [r["auc_adds_vocap"] for r in val], "s-", label="AUC ADD-S")
@@ -370,13 +370,118 @@ def plot_curves(doc: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
+def plateau_step(
+    val: Sequence[dict[str, Any]], key: str = "auc_adds_vocap", points: float = 3.0
+) -> int | None:
+    """The first validation step ``s`` whose ``key`` is within ``points`` of its value at twice
+    the steps (the first validation at or after ``2 s``): where the curve has left its fast-rising
+    phase. None when no validation ``s`` has a validation at ``2 s`` that close to it."""
+    steps = [int(r["step"]) for r in val]
+    for i, r in enumerate(val):
+        later = [j for j in range(i + 1, len(val)) if steps[j] >= 2 * steps[i]]
+        if later and float(val[later[0]][key]) - float(r[key]) <= points:
+            return steps[i]
+    return None
+
+
+def runs_table(docs: Sequence[dict[str, Any]]) -> str:
+    """Markdown table of the runs (not the overfit): steps, trainer CPU hours, the held-out
+    scene's last validation and the plateau step, the test split's figures and the asymmetric
+    objects' median rotation (°) and translation (mm) errors on it."""
+    head = [
+        "run",
+        "steps",
+        "CPU h",
+        "val ADD(-S) 0.1d",
+        "val AUC ADD-S",
+        "plateau step (AUC ±3)",
+        "test ADD(-S) 0.1d",
+        "test AUC ADD-S",
+    ]
+    head += [f"test re / te obj {o}" for o in ASYMMETRIC]
+    rows = ["| " + " | ".join(head) + " |", "|---|" + "---:|" * (len(head) - 1)]
+    for doc in docs:
+        val, test = doc["val"], doc.get("test", {})
+        last = val[-1]
+        cpu_h = sum(float(x["cpu_s"]) for x in doc["sessions"]) / 3600.0
+        plat = plateau_step(val)
+
+        def num(v: Any, f: str) -> str:
+            return format(v, f) if isinstance(v, (int, float)) and math.isfinite(v) else "-"
+
+        cells = [
+            doc["name"],
+            str(doc["step"]),
+            f"{cpu_h:.2f}",
+            num(last["add_or_adds_recall_0.1d"], ".1f"),
+            num(last["auc_adds_vocap"], ".1f"),
+            str(plat) if plat is not None else "not reached",
+            num(test.get("add_or_adds_recall_0.1d"), ".1f"),
+            num(test.get("auc_adds_vocap"), ".1f"),
+        ]
+        cells += [
+            f"{num(test.get(f're_med_{o}'), '.1f')}° / {num(test.get(f'te_med_mm_{o}'), '.1f')}"
+            for o in ASYMMETRIC
+        ]
+        rows.append("| " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
+def plot_compare(docs: Sequence[dict[str, Any]], path: Path) -> None:
+    """The runs side by side over trainer CPU hours: AUC ADD-S and the asymmetric objects'
+    median rotation and relative depth errors on the held-out scene."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 3, figsize=(13, 3.6))
+    for k, doc in enumerate(docs):
+        val = doc["val"]
+        # the validations' cpu_s also count the process's data generation and timing run: the
+        # x axis is the steps times the run's mean CPU seconds per step instead
+        per_step = sum(float(x["cpu_s"]) for x in doc["sessions"]) / max(int(doc["step"]), 1)
+        hours = [int(r["step"]) * per_step / 3600.0 for r in val]
+        color = f"C{k}"
+        ax[0].plot(
+            hours, [r["auc_adds_vocap"] for r in val], "o-", color=color, label=f"{doc['name']} AUC ADD-S"
+        )
+        ax[0].plot(hours, [r["add_or_adds_recall_0.1d"] for r in val], "s--", color=color,
+                   label=f"{doc['name']} ADD(-S) 0.1d")  # fmt: skip
+        for j, o in enumerate(ASYMMETRIC):
+            mk = "os^"[j]
+            ax[1].semilogy(hours, [r[f"re_med_{o}"] for r in val], marker=mk, color=color,
+                           label=f"{doc['name']} obj {o}")  # fmt: skip
+            ax[2].semilogy(hours, [100 * r[f"dz_med_{o}"] for r in val], marker=mk, color=color)
+    ax[0].set_ylim(0, 100)
+    ax[0].legend(fontsize=7)
+    ax[1].legend(fontsize=6)
+    ax[1].set_title("asymmetric objects: median rotation error (deg)")
+    ax[2].set_title("asymmetric objects: median |dz| / z (%)")
+    for a in ax:
+        a.set_xlabel("trainer CPU hours (steps x mean CPU-s per step)")
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    from sempose import atomic
+
+    with atomic.open_atomic(path) as fh:
+        fig.savefig(fh, format="png", dpi=90)
+    plt.close(fig)
+
+
 def cmd_summary(a: argparse.Namespace) -> None:
+    runs = []
     for f in sorted(RECORDS.glob("*.json")):
         doc = json.loads(f.read_text())
         if not doc.get("val"):
             continue
         plot_curves(doc, f.with_suffix(".png"))
         print(f"## {doc['name']}\n\n{curve_table(doc)}\n")
+        if doc["name"].startswith("run-"):
+            runs.append(doc)
+    if runs:
+        plot_compare(runs, RECORDS / "runs.png")
+        print(f"## runs\n\n{runs_table(runs)}\n")
 
 
 def main(argv: Sequence[str] | None = None) -> None:

@@ -75,3 +75,32 @@ def test_missed_objects_count_as_gt_not_matched(conv):
     gts = {(0, 0): [{"obj_id": 8, "R": np.eye(3), "t": np.array([0.0, 0.0, 500.0])}]}
     out = conv.per_object_errors([], gts, [8], {8: np.eye(3)[None]})["8"]
     assert out == {"gt": 1, "matched": 0, "median_re_deg": None, "median_te_mm": None, "median_dz_rel": None}
+
+
+def test_plateau_step_is_the_first_step_within_3_points_of_twice_its_steps(conv):
+    steps = [100, 200, 300, 400, 600, 800, 1200, 1600]
+    auc = [10.0, 30.0, 40.0, 45.0, 49.0, 50.0, 51.0, 51.5]
+    val = [{"step": s, "auc_adds_vocap": a} for s, a in zip(steps, auc, strict=True)]
+    # by hand: 100 -> 200: +20; 200 -> 400: +15; 300 -> 600: +9; 400 -> 800: +5; 600 -> 1200: +2
+    assert conv.plateau_step(val) == 600
+    assert conv.plateau_step(val, points=5.0) == 400
+    # no validation at twice the steps of a close pair: not reached
+    assert conv.plateau_step(val[:5]) is None
+    # the first validation AT OR AFTER twice the steps counts (no 2 x 300 = 600 here: 800 is taken)
+    val2 = [r for r in val if r["step"] != 600]
+    assert conv.plateau_step(val2, points=10.0) == 300
+
+
+def test_runs_table_reports_cpu_hours_plateau_and_test_figures(conv):
+    val = [{"step": s, "auc_adds_vocap": a, "add_or_adds_recall_0.1d": a / 2}
+           for s, a in ((500, 40.0), (1000, 50.0), (2000, 52.0))]  # fmt: skip
+    test = {"add_or_adds_recall_0.1d": 33.3, "auc_adds_vocap": 66.6}
+    for o in conv.ASYMMETRIC:
+        test[f"re_med_{o}"], test[f"te_med_mm_{o}"] = 10.0 + o, 20.0 + o
+    doc = {"name": "run-x", "step": 2000, "val": val, "test": test,
+           "sessions": [{"cpu_s": 3600.0}, {"cpu_s": 1800.0}]}  # fmt: skip
+    lines = conv.runs_table([doc]).splitlines()
+    assert len(lines) == 3
+    cells = [c.strip() for c in lines[2].strip("|").split("|")]
+    assert cells[:8] == ["run-x", "2000", "1.50", "26.0", "52.0", "1000", "33.3", "66.6"]
+    assert cells[8] == f"{10.0 + conv.ASYMMETRIC[0]:.1f}° / {20.0 + conv.ASYMMETRIC[0]:.1f}"
