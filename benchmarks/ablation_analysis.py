@@ -1,9 +1,11 @@
 """Where the positives of the two label assigners (A0 ``visible_mbd``, E0 ``center``) fall on the
 ablation's data: for each positive point of a GT, whether its anchor pixel (at the network input,
-160x120) lies on the GT's own visible pixels, on another object, or on the background, by the
-GT's visib_fract; and the overlap of the two strategies' positive sets (docs/ablation.md, E0).
+``--input-size``, default the study's 320x240) lies on the GT's own visible pixels, on another
+object, or on the background, by the GT's visib_fract; and the overlap of the two strategies'
+positive sets (docs/ablation.md, E0).
 
-    python benchmarks/ablation_analysis.py --data runs/ablation/data --images 100 [--json out.json]
+    python benchmarks/ablation_analysis.py --data runs/ablation/data --images 100 \
+        [--input-size 320 240] [--json out.json]
 
 Augmentation is off, so the labels are those of the unaugmented training images.
 """
@@ -21,7 +23,7 @@ import numpy as np
 BINS = ((0.0, 0.3), (0.3, 0.7), (0.7, 1.01))
 
 
-def analyze(root: str | Path, images: int, input_size: Sequence[int] = (160, 120),
+def analyze(root: str | Path, images: int, input_size: Sequence[int] = (320, 240),
             objects: Sequence[int] = (1, 2, 6, 7, 8)) -> dict[str, Any]:  # fmt: skip
     import cv2
 
@@ -113,6 +115,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--data", default="runs/ablation/data")
     ap.add_argument("--images", type=int, default=100)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--input-size", type=int, nargs=2, default=[320, 240], metavar=("W", "H"),
+                    help="network input size of the labels (default 320 240, the study's)")  # fmt: skip
     ap.add_argument(
         "--errors", nargs="+", default=None, metavar="CHECKPOINT",
         help="instead: median |dx|, |dy|, |dz| and rotation error of these checkpoints",
@@ -125,12 +129,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         for c, r in rows.items():
             print(c, json.dumps({k: round(v, 1) for k, v in r.items()}))
         return 0
-    res = analyze(args.data, args.images)
+    res = analyze(args.data, args.images, input_size=args.input_size)
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2) + "\n")
     print(markdown(res))
     return 0
-
 
 
 def translation_errors(
