@@ -1051,6 +1051,8 @@ def markdown(data: Mapping[str, Any]) -> str:
         )
     lines += [
         "",
+        "![validation curves of the ablation runs](ablation_curves.png)",
+        "",
         "## Every run",
         "",
         "| row | seed | steps | CPU s (train) | CPU s (all) | " + " | ".join(c[1] for c in COLUMNS) + " |",

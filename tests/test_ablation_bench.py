@@ -61,6 +61,14 @@ def test_a0_is_the_papers_model_and_seeds_pair_the_rows(tmp_path):
     assert ab.config_diff(a0, s1) == {"train.schedule.seed": (0, 1)}
     e1 = ab.resolved_config(ab.run_spec("E0", 1, root, 100)["config"])
     assert set(ab.config_diff(a0, e1)) == {"train.schedule.seed", "model.assigner"}
+    # on a GPU the same study: only the device settings change
+    gpu = ab.resolved_config(ab.run_spec("A0", 0, root, 100, input_size=(320, 240), device="cuda")["config"])
+    assert set(ab.config_diff(a0, gpu)) <= {
+        "train.schedule.device",
+        "train.schedule.threads",
+        "train.schedule.amp",
+    }
+    assert gpu["train.schedule.device"] == "cuda"
     assert ab.parse_rows("central") == ["A0", "B0", "D0", "E0"]
     assert ab.parse_rows("E0,C1") == ["A0", "C1", "E0"]  # A0 always, in the paper's order
     with pytest.raises(ValueError, match="unknown rows"):
