@@ -1278,6 +1278,19 @@ def load_records(folder: Path, wanted: Mapping[str, Mapping[str, Any]]) -> dict[
     return out
 
 
+def within_budget(
+    finished: Sequence[Mapping[str, Any]], running_steps: Sequence[int], steps: int, max_cpu_hours: float
+) -> bool:
+    """Whether a run of ``steps`` may start: the CPU time of the ``finished`` runs (training,
+    loader, validation, evaluation) plus the estimates of the running ones and of this one stays
+    within ``max_cpu_hours``. Estimates: the finished runs' mean CPU seconds per step (overheads
+    included, so they err on the long side) times the steps; none before a run has finished."""
+    per = [float(r["cpu_s_total"]) / max(int(r["steps"]), 1) for r in finished]
+    rate = float(np.mean(per)) if per else 0.0
+    used = sum(float(r["cpu_s_total"]) for r in finished)
+    return used + rate * (sum(running_steps) + steps) <= 3600.0 * max_cpu_hours
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
@@ -1479,10 +1492,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     skipped: list[str] = []
     pending = [q for q in queue if run_key(*q) not in done]
 
-    def cpu_estimate(steps: int) -> float:
-        per = [r["cpu_s_total"] / max(r["steps"], 1) for r in results.values()]
-        return float(np.mean(per)) * steps if per else 0.0
-
     while pending or running:
         while pending and len(running) < args.parallel:
             row, seed, steps = pending.pop(0)
@@ -1493,9 +1502,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 _log(f"{key}: adopting the running worker {live.pid}")
                 running.append((key, rdir, live, None))
                 continue
-            used = sum(r["cpu_s_total"] for r in results.values())
-            ahead = sum(cpu_estimate(int(k.rsplit("-n", 1)[1])) for k, *_ in running)
-            if used + ahead + cpu_estimate(steps) > 3600.0 * args.max_cpu_hours:
+            ahead = [int(k.rsplit("-n", 1)[1]) for k, *_ in running]
+            if not within_budget(list(results.values()), ahead, steps, args.max_cpu_hours):
                 skipped.append(key)
                 continue
             sp = rdir / "spec.json"

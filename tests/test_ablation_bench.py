@@ -314,6 +314,17 @@ def test_ablation_runner_end_to_end_and_reuses_finished_runs(tmp_path, capsys):
     assert result.stat().st_mtime_ns == mtime
     assert ab.main([*args, "--report"]) == 0
     assert (tmp_path / "docs" / "ablation_table.md").read_text() == md
+    # the queue is fixed before any result: the budget check first, then seed by seed
+    capsys.readouterr()
+    plan = [a for a in args if a != "--no-convergence"]
+    plan[plan.index("--rows") + 1], plan[plan.index("--seeds") + 1] = "central", "0"
+    assert (
+        ab.main([*plan[: plan.index("--seeds") + 2], "1", *plan[plan.index("--seeds") + 2 :], "--plan"]) == 0
+    )
+    planned = json.loads(capsys.readouterr().out)
+    check = ["A0-s0-n2", "A0-s0-n4", "A0-s1-n2", "A0-s1-n4"]
+    assert planned["runs"] == [*check, "B0-s0-n2", "D0-s0-n2", "E0-s0-n2", "B0-s1-n2", "D0-s1-n2", "E0-s1-n2"]
+    assert planned["finished"] == ["A0-s0-n2"] and planned["cpu_s_per_step_measured"] > 0
     # the per-target errors reproduce the evaluator on estimates that match: GT poses shifted by
     # 0-80 mm, two estimates for some targets and one for a missing object (greedy matching)
     from sempose.data.bop import BopDataset
@@ -395,3 +406,64 @@ def test_injected_objects_come_out_of_sempose_postprocessing_one_each():
             assert len(torch.unique(dets["boxes"], dim=0)) == n
     with pytest.raises(SystemExit, match="too small"):
         bo.object_cells(4, 4, 5)
+
+
+def test_cpu_cap_counts_finished_runs_and_estimates_the_rest():
+    ab = load("ablation")
+    done = [{"cpu_s_total": 1800.0, "steps": 1000}, {"cpu_s_total": 1800.0, "steps": 1000}]  # 1.8 s/step
+    assert ab.within_budget([], [], 10**6, 1.0)  # nothing measured yet: the first runs start
+    assert ab.within_budget(done, [], 1000, 1.5)  # 3600 + 1800 s <= 5400 s
+    assert not ab.within_budget(done, [1000], 1000, 1.5)  # a running run's estimate counts too
+    assert ab.within_budget(done, [1000], 1000, 2.0)
+
+
+def test_shared_initialisation_gives_a_row_a0s_initial_tensors_and_keeps_the_rng(tmp_path):
+    """D0's network built from another seed gets, from share_initialisation, every tensor A0's
+    network of the run's seed has under the same name and shape; its own tensors stay."""
+    import torch
+
+    ab = load("ablation")
+    from sempose.model import build_model
+    from sempose.train.config import config_from_dict
+    from sempose.train.run import load_model_config
+
+    root = _scenes(tmp_path)
+    cfg = ab.run_spec("D0", 5, root, 10, input_size=(64, 48))["config"]
+    torch.manual_seed(123)
+    model = build_model(load_model_config(config_from_dict(cfg)))
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    torch.manual_seed(9)
+    state = torch.get_rng_state()
+    counts = ab.share_initialisation(model, cfg)
+    assert torch.equal(torch.get_rng_state(), state)
+    torch.manual_seed(5)
+    a0 = build_model(
+        load_model_config(config_from_dict(ab.run_spec("A0", 5, root, 10, input_size=(64, 48))["config"]))
+    )
+    ref = a0.state_dict()
+    same = [k for k, v in model.state_dict().items() if k in ref and ref[k].shape == v.shape]
+    own = [k for k in model.state_dict() if k not in same]
+    assert own and len(same) > len(own)
+    assert all(torch.equal(model.state_dict()[k], ref[k]) for k in same)
+    assert all(torch.equal(model.state_dict()[k], before[k]) for k in own)
+    assert counts["copied"] == sum(ref[k].numel() for k in same) < counts["total"]
+    # it changed something: D0 was built from another seed
+    assert any(not torch.equal(before[k], ref[k]) for k in same if before[k].is_floating_point())
+
+
+def test_commit_record_commits_only_that_file(tmp_path):
+    import subprocess
+
+    ab = load("ablation")
+    git = ["git", "-C", str(tmp_path), "-c", "user.name=t", "-c", "user.email=t@t"]
+    subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
+    (tmp_path / "other.txt").write_text("not this\n")
+    rec = tmp_path / "docs" / "ablation_runs" / "A0-s0-n2.json"
+    rec.parent.mkdir(parents=True)
+    rec.write_text("{}\n")
+    subprocess.run([*git, "config", "user.name", "t"], check=True)
+    subprocess.run([*git, "config", "user.email", "t@t"], check=True)
+    ab.commit_record(rec)
+    show = [*git, "show", "--name-only", "--format=%s", "HEAD"]
+    files = subprocess.run(show, check=True, capture_output=True, text=True).stdout.split()
+    assert "docs/ablation_runs/A0-s0-n2.json" in files and "other.txt" not in files
