@@ -55,9 +55,12 @@ VARIANTS: dict[str, list[str]] = {
 
 
 def cpu_seconds() -> float:
-    """CPU seconds (user + system) of this process and its finished children."""
+    """CPU seconds (user + system) of this process and its finished children: the loader's worker
+    processes are part of a training's cost (they count once reaped, at the end of a run or a
+    probe)."""
     me = resource.getrusage(resource.RUSAGE_SELF)
-    return me.ru_utime + me.ru_stime
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def make_data(root: Path, train_images: int, images_per_scene: int, test_images: int, seed: int) -> None:

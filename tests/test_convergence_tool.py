@@ -104,3 +104,17 @@ def test_runs_table_reports_cpu_hours_plateau_and_test_figures(conv):
     cells = [c.strip() for c in lines[2].strip("|").split("|")]
     assert cells[:8] == ["run-x", "2000", "1.50", "26.0", "52.0", "1000", "33.3", "66.6"]
     assert cells[8] == f"{10.0 + conv.ASYMMETRIC[0]:.1f}° / {20.0 + conv.ASYMMETRIC[0]:.1f}"
+
+
+def test_cpu_seconds_counts_finished_child_processes(conv):
+    # the loader's workers are processes: a run's CPU budget must include them once reaped
+    import subprocess
+    import sys
+    import time
+
+    c0 = conv.cpu_seconds()
+    t0 = time.process_time()
+    burn = "import time\nt = time.process_time()\nwhile time.process_time() - t < 0.4: pass"
+    subprocess.run([sys.executable, "-c", burn], check=True)
+    own = time.process_time() - t0
+    assert conv.cpu_seconds() - c0 - own >= 0.35
