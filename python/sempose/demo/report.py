@@ -78,6 +78,9 @@ DEMO_REFERENCE: tuple[dict[str, Any], ...] = (
     {"row": "demo reference run (README): 2-core Intel Xeon with AMX, bf16, 2663 steps",
      "add_or_adds_recall_0.1d": 31.1, "auc_adds_vocap": 67.4, "auc_add_or_adds_vocap": 56.3,
      "mean_translation_error_cm": 5.66, "steps": 2663},
+    {"row": "demo on a 2-core AMD EPYC (Zen 4) with AVX512-BF16, idle, bf16, 1993 steps",
+     "add_or_adds_recall_0.1d": 26.4, "auc_adds_vocap": 62.2, "auc_add_or_adds_vocap": 50.9,
+     "mean_translation_error_cm": 6.75, "steps": 1993},
     {"row": "demo on an AMD EPYC without bf16 (fp32), 539 steps",
      "add_or_adds_recall_0.1d": 17.6, "auc_adds_vocap": 47.2, "steps": 539},
 )  # fmt: skip
