@@ -63,6 +63,16 @@ def cpu_seconds() -> float:
     return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
 
 
+def planned_steps(cpu_hours: float, step_s: float, threads: int) -> int:
+    """Steps whose steady-state cost fills ``cpu_hours``: ``step_s`` is the timing run's median
+    wall seconds per step after its first steps, at ``threads`` torch threads. Not the timing run's
+    CPU over all its steps: that counts the model's construction, the loader's start and the first
+    steps' warm-up, and planned 1.6x too few steps (a 2.2 CPU-hour plan ran 1.4 CPU-hours). The
+    validations, checkpoints and the loader's worker add to the steady cost, so a run planned
+    this way spends at least ``cpu_hours``."""
+    return int(math.ceil(cpu_hours * 3600.0 / max(step_s * threads, 1e-3)))
+
+
 def make_data(root: Path, train_images: int, images_per_scene: int, test_images: int, seed: int) -> None:
     """The demo's dataset settings (:func:`sempose.demo.config.synth_settings`) at another size,
     with its visibility cache."""
@@ -270,9 +280,9 @@ def cmd_run(a: argparse.Namespace) -> None:
         probe["data"]["val"] = {"split": None}
         c0 = cpu_seconds()
         p = probe_timing(probe, out / "probe", 25, progress=False)
-        cpu_per_step = (cpu_seconds() - c0) / 25.0
-        steps = int(math.ceil(a.cpu_hours * 3600.0 / max(cpu_per_step, 1e-3)))
-        plan.write_text(json.dumps({"iterations": steps, "cpu_s_per_step_probe": cpu_per_step,
+        cpu_probe = (cpu_seconds() - c0) / 25.0
+        steps = planned_steps(a.cpu_hours, p["step_s"], a.threads)
+        plan.write_text(json.dumps({"iterations": steps, "cpu_s_per_step_probe": cpu_probe,
                                     "wall_s_per_step_probe": p["step_s"]}) + "\n")  # fmt: skip
     d["schedule"].update(iterations=steps, val_every=max(1, steps // a.val_points), ckpt_every=250,
                          time_limit_min=None, log_every=50)  # fmt: skip

@@ -118,3 +118,10 @@ def test_cpu_seconds_counts_finished_child_processes(conv):
     subprocess.run([sys.executable, "-c", burn], check=True)
     own = time.process_time() - t0
     assert conv.cpu_seconds() - c0 - own >= 0.35
+
+
+def test_planned_steps_fill_the_budget_at_the_steady_step_cost(conv):
+    # 2 CPU-hours at 0.36 s per steady step on one thread: 20000 steps; two threads: half
+    assert conv.planned_steps(2.0, 0.36, 1) == 20000
+    assert conv.planned_steps(2.0, 0.36, 2) == 10000
+    assert conv.planned_steps(0.5, 1.0, 1) == 1800
