@@ -8,7 +8,7 @@ export PATH := $(abspath $(VENV))/bin:$(PATH)
 # Keep thread pools polite on small machines; users can override.
 export OMP_NUM_THREADS ?= 2
 
-.PHONY: all venv build wheel test test-fast lint rust-test py-test py-test-fast stubtest wheel-check demo bench clean
+.PHONY: all venv build wheel test test-fast lint rust-lint py-lint rust-test py-test py-test-fast stubtest wheel-check demo bench clean
 
 all: build
 
@@ -30,10 +30,15 @@ build: $(VENV)/.deps
 	$(VENV)/bin/maturin develop --release --quiet --features testing
 	$(PY) -c "import sempose._geom, sempose._geom._testing"
 
-lint: $(VENV)/.deps
+# The Rust lint needs no venv, and runs clippy in a target folder of its own: cargo locks its target
+# folder for a whole build, so in target/ it would wait for the Rust tests and hold up the extension's
+# build; apart, it runs beside the venv's install (mostly unpacking: one core) and the Rust tests.
+lint: rust-lint py-lint
+rust-lint:
 	cargo fmt --all --check
-	cargo clippy --workspace --all-targets -- -D warnings
-	cargo clippy --workspace --all-targets --features testing -- -D warnings
+	CARGO_TARGET_DIR=target/lint cargo clippy --workspace --all-targets -- -D warnings
+	CARGO_TARGET_DIR=target/lint cargo clippy --workspace --all-targets --features testing -- -D warnings
+py-lint: $(VENV)/.deps
 	$(VENV)/bin/ruff check python tests benchmarks scripts
 	$(PY) -m mypy python/sempose
 
@@ -80,22 +85,22 @@ wheel-check: wheel
 	WHEEL=$(WHEEL_FILE) bash scripts/wheel_check.sh $(PY)
 
 # `make test` and `make test-fast` run TEST_JOBS steps at a time (default 2, the cores of the CI
-# machine), in the order listed: the Rust tests build while the venv is installed (mostly
-# unpacking: one core), then the lint, the extension, the wheel and their checks fill each other's
-# single-threaded stretches (mypy, a crate's codegen, the final link). The Python tests start last,
-# alone: their spawned processes and section budgets assume the machine to themselves.
+# machine), in the order listed: the venv's install (on the critical path: first) beside the Rust
+# tests, then the Rust lint, the extension, the Python lint, the wheel and their checks, which fill
+# each other's single-threaded stretches (mypy, a crate's codegen, the final link). The Python tests
+# start last, alone: their spawned processes and section budgets assume the machine to themselves.
 # TEST_JOBS=1 runs one step at a time.
 TEST_JOBS ?= 2
 ifneq ($(filter test test-fast,$(MAKECMDGOALS)),)
 MAKEFLAGS += --jobs=$(TEST_JOBS) --output-sync=line
-py-test py-test-fast: rust-test lint build stubtest wheel-check
+py-test py-test-fast: rust-test rust-lint py-lint build stubtest wheel-check
 wheel: build
 endif
 
-test: rust-test build lint stubtest wheel-check py-test
+test: build rust-test rust-lint py-lint stubtest wheel-check py-test
 
 # Everything `make test` checks except the slow tests: for the edit-test loop.
-test-fast: rust-test build lint stubtest wheel-check py-test-fast
+test-fast: build rust-test rust-lint py-lint stubtest wheel-check py-test-fast
 
 demo: build
 	$(VENV)/bin/sempose demo
